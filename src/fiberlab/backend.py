@@ -1,0 +1,97 @@
+"""Choosing and checking the Dr.Jit backend.
+
+Dr.Jit's LLVM backend loads a shared libLLVM at run time. Debian 12 preinstalls libLLVM 15/16,
+which abort the whole process (``Cannot select ... fminimum``) on kernels that use min/max; libLLVM
+19 works. :func:`configure` points ``DRJIT_LIBLLVM_PATH`` at a good library *before* Dr.Jit is
+imported (``import fiberlab`` does this first), unless the user already chose one.
+
+All numerical code in fiberlab is written once over Dr.Jit arrays; :func:`arrays` hands out the
+array namespace (``drjit.llvm`` or ``drjit.cuda``) that callers instantiate it with.
+"""
+from __future__ import annotations
+
+import glob
+import os
+import subprocess
+import sys
+
+_CANDIDATE_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib", "/usr/local/lib")
+_GOOD_VERSIONS = (21, 20, 19, 18, 17)
+
+
+def find_libllvm() -> str | None:
+    """Path of the newest libLLVM >= 17 on this machine, or None."""
+    for version in _GOOD_VERSIONS:
+        for d in _CANDIDATE_DIRS:
+            for pattern in (f"libLLVM.so.{version}*", f"libLLVM-{version}.so"):
+                hits = sorted(glob.glob(os.path.join(d, pattern)))
+                if hits:
+                    return hits[0]
+    return None
+
+
+def configure() -> None:
+    """Select a usable libLLVM for Dr.Jit unless the environment already names one."""
+    if "drjit" in sys.modules or os.environ.get("DRJIT_LIBLLVM_PATH"):
+        return
+    path = find_libllvm()
+    if path:
+        os.environ["DRJIT_LIBLLVM_PATH"] = path
+
+
+configure()
+
+
+def cuda_available() -> bool:
+    import drjit as dr
+
+    return bool(dr.has_backend(dr.JitBackend.CUDA))
+
+
+def arrays(backend: str = "llvm"):
+    """The Dr.Jit array namespace for ``backend`` ('llvm', 'cuda', or 'auto' = CUDA when present)."""
+    import drjit as dr
+
+    if backend == "auto":
+        backend = "cuda" if cuda_available() else "llvm"
+    if backend == "cuda":
+        if not cuda_available():
+            raise RuntimeError("fiberlab: the CUDA backend was requested but no CUDA device is available")
+        return dr.cuda
+    if backend == "llvm":
+        if not dr.has_backend(dr.JitBackend.LLVM):
+            raise RuntimeError(
+                "fiberlab: Dr.Jit's LLVM backend is unavailable. Install libLLVM >= 17 "
+                "(Debian: apt-get install libllvm19) or set DRJIT_LIBLLVM_PATH."
+            )
+        return dr.llvm
+    raise ValueError(f"fiberlab: unknown backend {backend!r} (expected 'llvm', 'cuda' or 'auto')")
+
+
+_PROBE = """
+import drjit as dr
+from drjit.llvm import Float
+x = dr.arange(Float, 64) / 7.0
+y = dr.minimum(dr.maximum(x, 1.5), 4.0)
+dr.eval(y)
+print(float(dr.sum(y)))
+"""
+
+
+def check() -> int:
+    """Run a min/max kernel in a child process (an unusable libLLVM aborts the process)."""
+    env = dict(os.environ)
+    r = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True)
+    lib = env.get("DRJIT_LIBLLVM_PATH", "(Dr.Jit default)")
+    if r.returncode != 0:
+        print(f"fiberlab: Dr.Jit LLVM backend FAILED with libLLVM {lib}:\n{r.stderr.strip()[-800:]}", file=sys.stderr)
+        print("fiberlab: install libllvm19 (apt-get install libllvm19) and set DRJIT_LIBLLVM_PATH", file=sys.stderr)
+        return 1
+    print(f"fiberlab: Dr.Jit LLVM backend OK (libLLVM: {lib})")
+    return 0
+
+
+if __name__ == "__main__":
+    if "--check" in sys.argv:
+        sys.exit(check())
+    print(os.environ.get("DRJIT_LIBLLVM_PATH", ""))

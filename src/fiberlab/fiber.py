@@ -1,0 +1,105 @@
+"""Fiber parameters: validated once, immutable afterwards."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+from .errors import FiberlabError
+
+
+def deg(x: float) -> float:
+    """Degrees to radians (the Python API takes radians; the CLI takes degrees where the field does)."""
+    return float(x) * math.pi / 180.0
+
+
+def _finite(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise FiberlabError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise FiberlabError(f"{name} must be finite, got {v}")
+    return v
+
+
+def as_mu_a(mu_a: float | Iterable[float]) -> tuple[float, ...]:
+    """Normalise an absorption coefficient (scalar, RGB triple or list) to a tuple of floats >= 0."""
+    if isinstance(mu_a, (int, float)):
+        values = [mu_a]
+    else:
+        try:
+            values = list(mu_a)
+        except TypeError:
+            raise FiberlabError(f"mu_a must be a number or a list of numbers, got {mu_a!r}") from None
+    if not values:
+        raise FiberlabError("mu_a must contain at least one value")
+    out = tuple(_finite("mu_a", v) for v in values)
+    bad = [v for v in out if v < 0]
+    if bad:
+        raise FiberlabError(f"mu_a must be >= 0 (absorption per unit fiber radius), got {bad[0]}")
+    return out
+
+
+@dataclass(frozen=True)
+class Fiber:
+    """A rough dielectric fiber.
+
+    =========  ==================================================================================
+    eta        relative index of refraction fiber/medium (hair in air 1.55, in water 1.55/1.33);
+               any eta > 0 is physical for the simulator (eta = 1: index-matched)
+    beta       Beckmann roughness alpha_b (RMS slope) of the surface; 0 = smooth
+    alpha      tilt of the cuticle scales in radians (shading normal rotated toward +x)
+    mu_a       absorption coefficient(s) per unit fiber radius: scalar, RGB or a list
+    =========  ==================================================================================
+    """
+
+    eta: float = 1.55
+    beta: float = 0.04
+    alpha: float = 0.0
+    mu_a: tuple[float, ...] = field(default=(0.0,))
+
+    def __post_init__(self):
+        eta = _finite("eta", self.eta)
+        if eta <= 0:
+            raise FiberlabError(f"eta must be > 0 (relative index of refraction), got {eta}")
+        beta = _finite("beta", self.beta)
+        if beta < 0:
+            raise FiberlabError(f"beta must be >= 0 (Beckmann RMS slope; 0 = smooth), got {beta}")
+        if beta > 10:
+            raise FiberlabError(f"beta = {beta} is not a fiber roughness (expected 0 <= beta <= 10)")
+        alpha = _finite("alpha", self.alpha)
+        if abs(alpha) >= math.pi / 4:
+            raise FiberlabError(f"alpha (scale tilt, radians) must satisfy |alpha| < pi/4, got {alpha}")
+        object.__setattr__(self, "eta", eta)
+        object.__setattr__(self, "beta", beta)
+        object.__setattr__(self, "alpha", alpha)
+        object.__setattr__(self, "mu_a", as_mu_a(self.mu_a))
+
+    def with_(self, **changes) -> "Fiber":
+        """A copy with some parameters changed (validated again)."""
+        d = dict(eta=self.eta, beta=self.beta, alpha=self.alpha, mu_a=self.mu_a)
+        d.update(changes)
+        return Fiber(**d)
+
+
+def check_theta(name: str, theta: float, open_interval: bool = True) -> float:
+    """Validate a longitudinal angle in radians."""
+    t = _finite(name, theta)
+    limit = math.pi / 2
+    if (open_interval and abs(t) >= limit) or abs(t) > limit:
+        rel = "<" if open_interval else "<="
+        raise FiberlabError(f"{name} must satisfy |{name}| {rel} pi/2 (radians), got {t}")
+    return t
+
+
+def check_resolution(resolution: Sequence[int]) -> tuple[int, int]:
+    try:
+        n_phi, n_theta = (int(resolution[0]), int(resolution[1]))
+    except (TypeError, ValueError, IndexError):
+        raise FiberlabError(f"resolution must be (n_phi, n_theta), got {resolution!r}") from None
+    if n_phi <= 0 or n_theta <= 0:
+        raise FiberlabError(f"resolution must be positive, got {resolution!r}")
+    if n_phi * n_theta > 4_000_000:
+        raise FiberlabError(f"resolution {n_phi}x{n_theta} is too large (at most 4 M bins)")
+    return n_phi, n_theta

@@ -1,0 +1,29 @@
+"""Analytic fiber models, one module each, all with the :class:`FiberModel` interface."""
+from __future__ import annotations
+
+from ..errors import FiberlabError
+from .base import FiberModel
+
+_REGISTRY = {
+    "deon2011": ("fiberlab.models.deon2011", "DEon2011"),
+    "chiang2016": ("fiberlab.models.chiang2016", "Chiang2016"),
+    "nonsep": ("fiberlab.models.nonseparable", "NonSeparable"),
+}
+
+
+def names() -> list[str]:
+    return list(_REGISTRY)
+
+
+def get(name: str, fiber, **options) -> FiberModel:
+    """A model by name ('deon2011', 'chiang2016', 'nonsep') for ``fiber``."""
+    import importlib
+
+    if name not in _REGISTRY:
+        raise FiberlabError(f"unknown model {name!r}; available: {', '.join(_REGISTRY)}")
+    module, cls = _REGISTRY[name]
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        raise FiberlabError(f"model {name!r} is not implemented yet ({e})") from None
+    return getattr(mod, cls)(fiber, **options)

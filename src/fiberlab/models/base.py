@@ -1,0 +1,110 @@
+"""The interface every analytic fiber model implements (DESIGN.md "Public interface").
+
+A model subclasses :class:`FiberModel` and implements :meth:`lobes`; ``eval``, ``image`` and
+``energies`` are built on it here once. Angles: theta_i, theta_o in [-pi/2, pi/2], phi = phi_o - phi_i,
+both directions pointing away from the fiber (axis +x).
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import drjit as dr
+import numpy as np
+import xarray as xr
+
+from .. import backend as _backend
+from ..errors import FiberlabError
+from ..fiber import Fiber, check_resolution, check_theta
+from ..frame import angles
+from ..grid import LOBES, LatLong
+
+
+class FiberModel:
+    """Base class: a far-field BCSDF S(theta_i, theta_o, phi) summed over lobes.
+
+    Subclasses set ``name`` and implement :meth:`lobes`. Channels are the entries of
+    ``fiber.mu_a`` (one per absorption coefficient; an RGB triple gives 3).
+    """
+
+    name = "base"
+    #: lobes this model evaluates explicitly (subset of grid.LOBES, in that order)
+    lobe_names: tuple[str, ...] = LOBES
+
+    def __init__(self, fiber: Fiber, *, dtype: str = "float32", backend: str = "llvm"):
+        if not isinstance(fiber, Fiber):
+            raise FiberlabError(f"expected a fiberlab.Fiber, got {type(fiber).__name__}")
+        if dtype not in ("float32", "float64"):
+            raise FiberlabError(f"dtype must be 'float32' or 'float64', got {dtype!r}")
+        self.fiber = fiber
+        self.dtype = dtype
+        self.mod = _backend.arrays(backend)
+        self.Float = self.mod.Float if dtype == "float32" else self.mod.Float64
+
+    # -- to implement ---------------------------------------------------------------------------
+    def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
+        """Per-lobe S per steradian: {lobe: [Float per channel]} at arrays of equal width."""
+        raise NotImplementedError
+
+    # -- built on lobes() -------------------------------------------------------------------------
+    def eval(self, wi, wo) -> list:
+        """S(wi, wo) per steradian, one Float per channel; wi, wo unit Array3f in the fiber frame."""
+        ti, pi_ = angles(wi[0], wi[1], wi[2])
+        to, po = angles(wo[0], wo[1], wo[2])
+        per_lobe = self.lobes(ti, to, po - pi_)
+        total = None
+        for chans in per_lobe.values():
+            total = list(chans) if total is None else [a + b for a, b in zip(total, chans)]
+        return total
+
+    def image(self, theta_i: float, resolution: Sequence[int] = (400, 100), supersample: int = 3) -> xr.Dataset:
+        """The model on the simulator's lat-long grid: a Dataset with S (lobe, mu_a, theta_o, phi).
+
+        Each bin holds the bin-average of S (``supersample``^2 points per bin, uniform in phi and
+        in sin theta), which is what the simulator's histogram estimates; set supersample=1 for
+        the value at the bin centre.
+        """
+        theta_i = check_theta("theta_i", theta_i)
+        n_phi, n_theta = check_resolution(resolution)
+        g = LatLong(n_phi, n_theta)
+        k = max(1, int(supersample))
+        # sub-sample positions: uniform in phi, uniform in sin(theta) (equal solid angle)
+        sub = (np.arange(k) + 0.5) / k
+        pe, te = g.phi_edges, np.sin(g.theta_edges)
+        ph = (pe[:-1, None] + np.diff(pe)[:, None] * sub[None, :]).ravel()            # n_phi*k
+        st = (te[:-1, None] + np.diff(te)[:, None] * sub[None, :]).ravel()            # n_theta*k
+        th = np.arcsin(np.clip(st, -1, 1))
+        TH, PH = np.meshgrid(th, ph, indexing="ij")                                    # (n_theta*k, n_phi*k)
+        F = self.Float
+        vals = self.lobes(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()))
+        lobes = [l for l in LOBES]
+        n_mu = len(self.fiber.mu_a)
+        S = np.zeros((len(lobes), n_mu, n_theta, n_phi))
+        for li, name in enumerate(lobes):
+            if name not in vals:
+                continue
+            for c in range(n_mu):
+                a = np.asarray(vals[name][c], dtype=np.float64).reshape(n_theta, k, n_phi, k)
+                S[li, c] = a.mean(axis=(1, 3))
+        ds = xr.Dataset(
+            {"S": (("lobe", "mu_a", "theta_o", "phi"), S)},
+            coords={"lobe": list(lobes), "mu_a": list(self.fiber.mu_a), **g.coords()},
+        )
+        w = g.solid_angle[None, None, :, None]
+        ds["energy"] = (("lobe", "mu_a"), (S * w).sum(axis=(2, 3)))
+        ds.attrs.update(model=self.name, eta=self.fiber.eta, beta=self.fiber.beta, alpha=self.fiber.alpha,
+                        theta_i=float(theta_i), **self.describe())
+        return ds
+
+    def energies(self, theta_i: float, resolution: Sequence[int] = (800, 400)) -> dict[str, list[float]]:
+        """Fraction of incident power in each lobe, {lobe: [per channel]}, by quadrature of S."""
+        ds = self.image(theta_i, resolution=resolution, supersample=2)
+        return {l: [float(x) for x in ds["energy"].sel(lobe=l).values] for l in ds.lobe.values}
+
+    def describe(self) -> dict:
+        """Model options recorded in image attrs (strings/numbers only)."""
+        return {}
+
+    def __repr__(self) -> str:
+        f = self.fiber
+        return f"{type(self).__name__}(eta={f.eta}, beta={f.beta}, alpha={f.alpha:.4g}, mu_a={f.mu_a})"

@@ -1,0 +1,73 @@
+"""Interface optics shared by the simulator, the models and the Mitsuba plugins.
+
+Every function takes Dr.Jit arrays (any backend, float32 or float64, scalar types too) and
+uses only Dr.Jit operations, so the same formula serves the tracer kernel and the analytic models.
+"""
+from __future__ import annotations
+
+import drjit as dr
+
+
+def fresnel_dielectric(cos_i, eta):
+    """Exact unpolarised Fresnel reflectance of a smooth dielectric interface.
+
+    ``cos_i`` (>= 0) is the cosine of incidence on the side the light comes from and ``eta`` the
+    relative index eta_t / eta_i across the interface (so eta < 1 can give total internal
+    reflection, returned as 1). Walter et al. 2007 eq. 22; equals (R_s + R_p) / 2 and, with
+    cos_i = cos(theta) cos(gamma), the Bravais form of Marschner 2003 (MATH.md §1.6).
+    """
+    c = dr.clip(cos_i, 0.0, 1.0)
+    g2 = eta * eta - 1.0 + c * c
+    tir = g2 <= 0.0
+    g = dr.sqrt(dr.maximum(g2, 0.0))
+    gpc = g + c
+    gmc = g - c
+    a = gmc / dr.maximum(gpc, 1e-30)
+    b = (c * gpc - 1.0) / (c * gmc + 1.0)
+    f = 0.5 * a * a * (1.0 + b * b)
+    return dr.select(tir, 1.0, dr.minimum(f, 1.0))
+
+
+def refracted_cos(cos_i, eta):
+    """cos of the refraction angle for incidence cosine ``cos_i`` and relative index eta_t/eta_i
+    (0 under total internal reflection)."""
+    sin2_t = (1.0 - cos_i * cos_i) / (eta * eta)
+    return dr.sqrt(dr.maximum(1.0 - sin2_t, 0.0))
+
+
+# --- Beckmann microfacets (Walter et al. 2007 §5.1); beta = alpha_b, the RMS slope -------------
+
+def beckmann_sample_slope(u1, u2, beta):
+    """Sample the slope (s_x, s_y) of a Beckmann microfacet (density D(m) |m.n|).
+
+    The slope vector is an isotropic 2-D Gaussian with per-axis standard deviation beta/sqrt(2):
+    |s|^2 = -beta^2 ln(1 - u1), azimuth 2 pi u2 (Walter 2007 eqs. 28-29 written for slopes).
+    beta = 0 gives the flat facet exactly.
+    """
+    r = beta * dr.sqrt(-dr.log(dr.maximum(1.0 - u1, 1e-30)))
+    s, c = dr.sincos(dr.two_pi * u2)
+    return r * c, r * s
+
+
+def beckmann_d(cos_m, beta):
+    """Beckmann distribution D(m) for a microfacet at cos(theta_m) = ``cos_m`` (Walter eq. 25)."""
+    c2 = cos_m * cos_m
+    tan2 = (1.0 - c2) / dr.maximum(c2, 1e-30)
+    b2 = beta * beta
+    return dr.select(cos_m > 0.0, dr.exp(-tan2 / b2) / (dr.pi * b2 * c2 * c2), 0.0)
+
+
+def smith_g1(cos_v, beta):
+    """Exact Smith masking G1 for the Beckmann distribution (Walter eq. 27).
+
+    ``cos_v`` is the cosine between the direction and the (shading) normal; the caller applies the
+    side condition chi+((v.m)/(v.n)). G1 = 2 / (1 + erf(a) + exp(-a^2) / (a sqrt(pi))) with
+    a = 1 / (beta tan theta_v); beta = 0 or normal incidence give a = inf and G1 = 1.
+    """
+    c = dr.clip(cos_v, 0.0, 1.0)
+    sin_v = dr.sqrt(dr.maximum(1.0 - c * c, 0.0))
+    denom = beta * sin_v
+    a = dr.select(denom > 1e-12 * c, c / dr.maximum(denom, 1e-30), 1e12)
+    a = dr.minimum(a, 1e12)
+    g = 2.0 / (1.0 + dr.erf(a) + dr.exp(-a * a) / (dr.maximum(a, 1e-30) * 1.7724538509055159))
+    return dr.select(c > 0.0, dr.minimum(g, 1.0), 0.0)
