@@ -14,8 +14,8 @@ from .grid import LOBES
 
 
 def simulate(*args, **kwargs):
-    """Ground-truth Monte Carlo simulation; see :func:`fiberlab.simulate.simulate`."""
-    from .simulate import simulate as _simulate
+    """Ground-truth Monte Carlo simulation; see :func:`fiberlab.simulator.simulate`."""
+    from .simulator import simulate as _simulate
 
     return _simulate(*args, **kwargs)
 

@@ -1,0 +1,158 @@
+"""The ``fiberlab`` command line (typer). Angles in degrees where the field uses degrees (--alpha-deg),
+radians otherwise (--theta-i), as in the Python API."""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from . import backend as _backend  # noqa: F401  (libLLVM selection before Dr.Jit loads)
+from .errors import FiberlabError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="fiberlab: light scattering from fibers — simulate, model, compare, render.")
+console = Console(stderr=True)
+
+
+def parse_floats(text: str, name: str) -> list[float]:
+    try:
+        vals = [float(x) for x in str(text).replace(";", ",").split(",") if x.strip()]
+    except ValueError:
+        raise FiberlabError(f"{name}: expected comma-separated numbers, got {text!r}") from None
+    if not vals:
+        raise FiberlabError(f"{name}: expected at least one number")
+    return vals
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    try:
+        a, b = str(text).lower().split("x")
+        return int(a), int(b)
+    except ValueError:
+        raise FiberlabError(f"--resolution: expected N_PHIxN_THETA such as 400x100, got {text!r}") from None
+
+
+def parse_count(text: str, name: str) -> int:
+    try:
+        v = float(text)
+    except ValueError:
+        raise FiberlabError(f"{name}: expected a number such as 1e7, got {text!r}") from None
+    if not math.isfinite(v) or v < 1 or v != int(v):
+        raise FiberlabError(f"{name}: expected a positive whole number, got {text!r}")
+    return int(v)
+
+
+def progress_bar(description: str, unit: str = "rays"):
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn(unit), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                    console=console, transient=False)
+
+
+def fiber_from(eta: float, beta: float, alpha_deg: float, mu_a: str):
+    from .fiber import Fiber, deg
+
+    return Fiber(eta=eta, beta=beta, alpha=deg(alpha_deg), mu_a=parse_floats(mu_a, "--mu-a"))
+
+
+@app.command()
+def simulate(
+    eta: float = typer.Option(1.55, help="relative index of refraction (fiber / medium)"),
+    beta: float = typer.Option(0.04, help="Beckmann roughness (RMS slope); 0 = smooth"),
+    alpha_deg: float = typer.Option(0.0, "--alpha-deg", help="scale tilt in degrees"),
+    mu_a: str = typer.Option("0", "--mu-a", help="absorption per unit radius, comma-separated list"),
+    theta_i: float = typer.Option(0.5, "--theta-i", help="incidence angle in radians"),
+    rays: str = typer.Option("1e7", help="number of paths, e.g. 1e7"),
+    seed: int = typer.Option(0, help="random seed (the result is deterministic per seed)"),
+    resolution: str = typer.Option("400x100", help="lat-long bins N_PHIxN_THETA"),
+    backend: str = typer.Option("llvm", help="llvm, cuda or auto"),
+    output: Path = typer.Option(..., "-o", "--output", help="output .zarr (or .nc)"),
+    png: Optional[Path] = typer.Option(None, help="also write the lat-long picture here"),
+):
+    """Ground-truth Monte Carlo simulation of a rough dielectric fiber (the paper's §2.1)."""
+    from . import io, simulator
+    from .analysis.figures import show as show_png
+
+    fib = fiber_from(eta, beta, alpha_deg, mu_a)
+    n = parse_count(rays, "--rays")
+    res = parse_resolution(resolution)
+    with progress_bar("simulate") as bar:
+        task = bar.add_task("simulate", total=n)
+        ds = simulator.simulate(fib, theta_i, rays=n, seed=seed, resolution=res, backend=backend,
+                                progress=lambda done, total: bar.update(task, completed=done))
+    io.save(ds, output)
+    e = ds["energy"].isel(mu_a=0)
+    console.print(f"wrote {output}  ({ds.attrs['seconds']:.2f} s, {n / max(ds.attrs['seconds'], 1e-9) / 1e6:.1f} M paths/s)")
+    console.print("energy (μa=%g): " % float(ds.mu_a[0]) + "  ".join(f"{l}={float(e.sel(lobe=l)):.4f}" for l in ds.lobe.values)
+                  + f"  loss={float(ds['loss'].isel(mu_a=0)):.4f}")
+    if png:
+        show_png(ds, png)
+        console.print(f"wrote {png}")
+
+
+@app.command()
+def show(
+    file: Path = typer.Argument(..., help="a simulation or model file (.zarr / .nc)"),
+    output: Path = typer.Option(..., "-o", "--output", help="PNG to write"),
+    mu_a: Optional[float] = typer.Option(None, "--mu-a", help="which absorption value to show (default: the first)"),
+    gamma: float = typer.Option(0.5, help="display gamma (colour = S^gamma)"),
+):
+    """Lat-long images per lobe and their sum, θo vertical and φ horizontal, as in the paper."""
+    from . import io
+    from .analysis.figures import show as show_png
+
+    ds = io.load(file)
+    show_png(ds, output, mu_a=mu_a, gamma=gamma)
+    console.print(f"wrote {output}")
+
+
+@app.command()
+def model(
+    name: str = typer.Argument(..., help="nonsep, deon2011 or chiang2016"),
+    eta: float = typer.Option(1.55), beta: float = typer.Option(0.04),
+    alpha_deg: float = typer.Option(0.0, "--alpha-deg"), mu_a: str = typer.Option("0", "--mu-a"),
+    theta_i: float = typer.Option(0.5, "--theta-i"), resolution: str = typer.Option("400x100"),
+    output: Path = typer.Option(..., "-o", "--output"), png: Optional[Path] = typer.Option(None),
+):
+    """Evaluate an analytic model on the simulator's lat-long grid."""
+    from . import io, models
+    from .analysis.figures import show as show_png
+
+    m = models.get(name, fiber_from(eta, beta, alpha_deg, mu_a))
+    ds = m.image(theta_i, resolution=parse_resolution(resolution))
+    io.save(ds, output)
+    console.print(f"wrote {output}")
+    if png:
+        show_png(ds, png)
+        console.print(f"wrote {png}")
+
+
+@app.command()
+def bench(
+    what: str = typer.Argument("all", help="simulate, eval, sample, render or all"),
+    rays: str = typer.Option("2**23", help="paths per timed simulator run"),
+):
+    """Throughput benchmarks; every line ends with a ratio against a peer measured in the same run."""
+    from .bench import run
+
+    if "**" in rays:
+        base, _, exp = rays.partition("**")
+        rays = str(int(base) ** int(exp)) if base.strip().isdigit() and exp.strip().isdigit() else rays
+    n = parse_count(rays, "--rays")
+    run(what, rays=n, out=console)
+
+
+def main():
+    try:
+        app()
+    except FiberlabError as e:
+        console.print(f"[red]error:[/red] {e}")
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,298 @@
+"""The ground-truth tracer: geometric optics in a rough dielectric cylinder (paper §2.1).
+
+One Dr.Jit kernel per pass traces a batch of paths:
+
+* unit-radius infinite cylinder along +x; a collimated beam from w_i = (sin θ_i, cos θ_i, 0),
+  impact offset h stratified over [-1, 1] (entry point (y, z) = (cos γ, -h), MATH.md §5.2);
+* at every interface: the shading normal is the macro normal rotated by α toward +x,
+  n_s = (sin α, cos α n_y, cos α n_z); a Beckmann microfacet normal m (RMS slope β) is sampled
+  around n_s; reflection vs refraction is chosen with probability F(i·m) (Walter et al. 2007);
+* Walter's weight |i·m| G1(i,m) G1(o,m) / (|i·n_s| |m·n_s|) is split in two. The first part,
+  |i·m| G1(i,m) / (|i·n_s| |m·n_s|), has expectation exactly 1 under m ~ D(m)|m·n_s| (the Smith
+  normalisation), so it is a pure importance weight. The second, G1(o,m), is the shadowing of the
+  scattered ray: it is applied as a survival probability, and the rays it removes are tallied as
+  *loss*. So energy + loss = 1 in expectation at μ_a = 0, and loss is physical (paper: "some energy
+  loss is ... expected from the shadowing terms");
+* a ray that meets a scale from its back side (i·n_s <= 0), or whose scattered direction lies on
+  the wrong side of the macro surface, is lost too (paper: "rare occurrences ... result in energy
+  loss");
+* internal segments use the exact chord; the total internal length L is carried so that every
+  absorption coefficient μ_a is tallied from the same path with weight exp(-μ_a L);
+* after RR_START internal segments a path survives each further interface with probability
+  RR_SURVIVE (weight / RR_SURVIVE: unbiased); a path still alive after MAX_INTERACTIONS is
+  tallied as truncation loss (documented in docs/simulator.md, measured there).
+
+Passes: the first pass runs every path for at most FIRST_PASS interactions (R, TT, TRT, TRRT all
+finish), then the survivors are compacted and continue in further passes, so rare long paths do
+not hold whole SIMD groups back.
+
+Outputs per path (in ray order): the outcome (lobe or loss cause), the weight, L and the exit
+direction; :func:`tally_slot` turns them into histogram slots.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+
+from ..optics import beckmann_sample_slope, fresnel_dielectric, smith_g1
+
+FIRST_PASS = 4          # interactions in pass 1: R=1, TT=2, TRT=3, TRRT=4
+LATER_PASS = 16         # interactions per later pass
+MAX_INTERACTIONS = 1024  # hard cap (truncation); with roulette the survival to here is < 1e-20
+RR_START = 8            # internal segments before Russian roulette starts
+RR_SURVIVE = 0.95       # survival probability per interface once roulette is on
+
+# loss causes, tallied in slots after the histogram bins
+LOSS_CAUSES = ("shadowing", "backfacing", "truncation")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Tally layout: lobe-major histogram bins, then one slot per loss cause."""
+
+    n_lobes: int
+    n_theta: int
+    n_phi: int
+
+    @property
+    def n_bins(self) -> int:
+        return self.n_lobes * self.n_theta * self.n_phi
+
+    @property
+    def n_slots(self) -> int:
+        return self.n_bins + len(LOSS_CAUSES)
+
+    def loss_slot(self, cause: str) -> int:
+        return self.n_bins + LOSS_CAUSES.index(cause)
+
+
+class _Params:
+    """Trace parameters as opaque JIT variables: changing them does not recompile the kernel."""
+
+    def __init__(self, mod, theta_i, eta, beta, alpha):
+        F = mod.Float
+        self.sin_ti = dr.opaque(F, float(_sin(theta_i)))
+        self.cos_ti = dr.opaque(F, float(_cos(theta_i)))
+        self.eta = dr.opaque(F, float(eta))
+        self.beta = dr.opaque(F, float(beta))
+        self.sin_a = dr.opaque(F, float(_sin(alpha)))
+        self.cos_a = dr.opaque(F, float(_cos(alpha)))
+
+
+def _sin(x):
+    import math
+
+    return math.sin(x)
+
+
+def _cos(x):
+    import math
+
+    return math.cos(x)
+
+
+def _dot(ax, ay, az, bx, by, bz):
+    return ax * bx + ay * by + az * bz
+
+
+@dr.syntax
+def _interact_loop(mod, prm: _Params, lay: Layout, max_iter: int, analog_mu,
+                   py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active):
+    """Advance each active path by up to ``max_iter`` interface interactions.
+
+    State: position (py, pz) on the unit circle, propagation direction d, weight w, internal
+    length L, internal segment count seg, interaction count n_int, RNG. A path that escapes or is
+    lost records its ``outcome`` (lobe index, or n_lobes + loss cause) and becomes inactive.
+    """
+    Float, UInt32 = mod.Float, mod.UInt32
+    it = UInt32(0)
+    last_lobe = lay.n_lobes - 1
+    code_shadow = lay.n_lobes + LOSS_CAUSES.index("shadowing")
+    code_back = lay.n_lobes + LOSS_CAUSES.index("backfacing")
+    sin_a, cos_a, eta, beta = prm.sin_a, prm.cos_a, prm.eta, prm.beta
+    while active & (it < max_iter):
+        u1 = rng.next_float32()
+        u2 = rng.next_float32()
+        u3 = rng.next_float32()
+        u4 = rng.next_float32()
+
+        inside = seg > 0
+        # macro normal n = (0, py, pz); shading normal tilted toward +x, oriented to the incident side
+        sgn = dr.select(inside, -1.0, 1.0)
+        nsx = sgn * sin_a
+        nsy = sgn * cos_a * py
+        nsz = sgn * cos_a * pz
+        ix, iy, iz = -dx, -dy, -dz                         # toward where the ray came from
+        cos_in = _dot(ix, iy, iz, nsx, nsy, nsz)
+        backfacing = cos_in <= 0.0
+
+        # Beckmann microfacet normal around n_s: m ∝ n_s + s_x t1 + s_y t2
+        sx, sy = beckmann_sample_slope(u1, u2, beta)
+        t1x, t1y, t1z = sgn * cos_a, -sgn * sin_a * py, -sgn * sin_a * pz   # along the axis
+        t2x, t2y, t2z = Float(0.0), -pz, py                                            # around the fiber
+        mx = nsx + sx * t1x + sy * t2x
+        my = nsy + sx * t1y + sy * t2y
+        mz = nsz + sx * t1z + sy * t2z
+        inv = dr.rsqrt(mx * mx + my * my + mz * mz)
+        mx, my, mz = mx * inv, my * inv, mz * inv
+        cos_m = _dot(mx, my, mz, nsx, nsy, nsz)
+        c = _dot(ix, iy, iz, mx, my, mz)
+        eta_io = dr.select(inside, eta, 1.0 / eta)  # eta_i / eta_o
+        fr = fresnel_dielectric(c, 1.0 / eta_io)
+        reflect = u3 < fr
+
+        # scattered direction (Walter eqs. 39-40 with the errata of MATH.md §4.3)
+        ox_r, oy_r, oz_r = 2.0 * c * mx - ix, 2.0 * c * my - iy, 2.0 * c * mz - iz
+        k = eta_io * c - dr.sqrt(dr.maximum(1.0 + eta_io * eta_io * (c * c - 1.0), 0.0))
+        ox_t, oy_t, oz_t = k * mx - eta_io * ix, k * my - eta_io * iy, k * mz - eta_io * iz
+        ox = dr.select(reflect, ox_r, ox_t)
+        oy = dr.select(reflect, oy_r, oy_t)
+        oz = dr.select(reflect, oz_r, oz_t)
+        inv = dr.rsqrt(dr.maximum(ox * ox + oy * oy + oz * oz, 1e-30))
+        ox, oy, oz = ox * inv, oy * inv, oz * inv
+
+        # importance weight of m (expectation 1) and shadowing of the scattered ray (survival)
+        cos_on = _dot(ox, oy, oz, nsx, nsy, nsz)
+        w_m = dr.maximum(c, 0.0) * smith_g1(cos_in, beta) / dr.maximum(cos_in * cos_m, 1e-30)
+        right_side = dr.select(reflect, cos_on > 0.0, cos_on < 0.0)
+        g1_o = dr.select(right_side, smith_g1(dr.abs(cos_on), beta), 0.0)
+        w_new = w * w_m
+        # the scattered ray must also leave the macro surface on the chosen side
+        o_out = oy * py + oz * pz                       # > 0: leaving the fiber outward
+        goes_out = (~inside & reflect) | (inside & ~reflect)
+        macro_ok = dr.select(goes_out, o_out > 0.0, o_out < 0.0)
+        shadowed = (u4 >= g1_o) & (c > 0.0)
+        w_m_zero = c <= 0.0                              # zero-valued sample of the estimator, not loss
+
+        lost_back = active & (backfacing | (~macro_ok & ~shadowed & ~w_m_zero))
+        lost_shadow = active & ~backfacing & shadowed
+        dead_zero = active & ~backfacing & w_m_zero
+        escaped = active & ~backfacing & ~shadowed & ~w_m_zero & macro_ok & goes_out
+        stays = active & ~backfacing & ~shadowed & ~w_m_zero & macro_ok & ~goes_out
+
+        # paths that end here record their outcome; escaped ones keep their exit direction
+        lobe = dr.minimum(seg, last_lobe)
+        outcome = dr.select(escaped, lobe, outcome)
+        outcome = dr.select(lost_shadow | dead_zero, code_shadow, outcome)
+        outcome = dr.select(lost_back, code_back, outcome)
+        w = dr.select(lost_back & backfacing, w, dr.select(lost_back | lost_shadow | escaped, w_new, w))
+        w = dr.select(dead_zero, 0.0, w)      # a zero-valued sample of the estimator, not a loss
+
+        # continue inside: move to the next interface along the exact chord
+        a = dr.maximum(oy * oy + oz * oz, 1e-12)
+        b = 2.0 * (py * oy + pz * oz)
+        t = dr.maximum(-b / a, 0.0)
+        npy = py + t * oy
+        npz = pz + t * oz
+        rn = dr.rsqrt(dr.maximum(npy * npy + npz * npz, 1e-30))
+        new_seg = seg + 1
+        # unbiased Russian roulette on long internal paths
+        rr = new_seg > RR_START
+        # u4 < g1_o for a surviving path, so u4 / g1_o is a fresh uniform for the roulette
+        u_rr = u4 / dr.maximum(g1_o, 1e-30)
+        killed_rr = stays & rr & (u_rr >= RR_SURVIVE)
+        if analog_mu is not None:
+            # analog absorption (for validating the exp(-mu L) reweighting): the photon is absorbed
+            # on this segment with probability 1 - exp(-mu t)
+            killed_rr = killed_rr | (stays & (rng.next_float32() >= dr.exp(-analog_mu * t)))
+        w_cont = dr.select(rr, w_new / RR_SURVIVE, w_new)
+
+        py = dr.select(stays, npy * rn, py)
+        pz = dr.select(stays, npz * rn, pz)
+        dx = dr.select(stays | escaped, ox, dx)
+        dy = dr.select(stays | escaped, oy, dy)
+        dz = dr.select(stays | escaped, oz, dz)
+        L = dr.select(stays, L + t, L)
+        seg = dr.select(stays, new_seg, seg)
+        w = dr.select(stays, w_cont, w)
+        w = dr.select(killed_rr, 0.0, w)
+        n_int = dr.select(active, n_int + 1, n_int)
+        active = stays & ~killed_rr
+        it += 1
+    return py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active
+
+
+def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta: float, beta: float,
+                alpha: float, lay: Layout, analog_mu: float | None = None) -> "Paths":
+    """Trace ``count`` paths numbered first_ray ... first_ray + count - 1 (one batch).
+
+    Returns the per-path :class:`Paths` in ray order. A path's random numbers depend only on the
+    seed and its number; h is stratified over the batch. ``analog_mu`` switches on analog
+    absorption (paths are killed inside with probability 1 - exp(-mu t) per segment); it exists to
+    test the exp(-mu_a L) reweighting against an independent estimator.
+    """
+    Float, UInt32, UInt64 = mod.Float, mod.UInt32, mod.UInt64
+    prm = _Params(mod, theta_i, eta, beta, alpha)
+    mu_analog = None if analog_mu is None else dr.opaque(Float, float(analog_mu))
+    idx = dr.arange(UInt32, count)
+    rng = mod.PCG32(count, initstate=seed_state, initseq=UInt64(idx) + dr.opaque(UInt64, first_ray))
+    u = rng.next_float32()
+    h = -1.0 + 2.0 * (Float(idx) + u) / dr.opaque(Float, float(count))
+    py = dr.sqrt(dr.maximum(1.0 - h * h, 0.0))     # entry point (cos γ, -h): MATH.md §5.2
+    pz = -h
+    dx = dr.full(Float, -1.0, count) * prm.sin_ti   # propagation direction -w_i
+    dy = dr.full(Float, -1.0, count) * prm.cos_ti
+    dz = dr.zeros(Float, count)
+    w = dr.full(Float, 1.0, count)
+    L = dr.zeros(Float, count)
+    seg = dr.zeros(UInt32, count)
+    n_int = dr.zeros(UInt32, count)
+    code_trunc = lay.n_lobes + LOSS_CAUSES.index("truncation")
+    outcome = dr.full(UInt32, code_trunc, count)
+    active = dr.full(mod.Bool, True, count)
+
+    out = Paths(dr.full(UInt32, code_trunc, count), dr.zeros(Float, count), dr.zeros(Float, count),
+                dr.zeros(Float, count), dr.zeros(Float, count), dr.zeros(Float, count))
+    ray = idx
+    max_iter = FIRST_PASS
+    done = 0
+    while True:
+        py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active = _interact_loop(
+            mod, prm, lay, max_iter, mu_analog, py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active)
+        done += max_iter
+        truncate = done >= MAX_INTERACTIONS
+        # a path still alive at the cap is tallied as truncation loss with its current weight
+        finished = dr.full(mod.Bool, True, dr.width(ray)) if truncate else ~active
+        for dst, src in zip(out, (outcome, w, L, dx, dy, dz)):
+            dr.scatter(dst, src, ray, finished)
+        dr.eval(*out, py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active)
+        if truncate:
+            break
+        alive = dr.compress(active)
+        if dr.width(alive) == 0:
+            break
+        py, pz, dx, dy, dz, w, L = (dr.gather(Float, v, alive) for v in (py, pz, dx, dy, dz, w, L))
+        seg, n_int, outcome, ray = (dr.gather(UInt32, v, alive) for v in (seg, n_int, outcome, ray))
+        rng = dr.gather(mod.PCG32, rng, alive)
+        active = dr.full(mod.Bool, True, dr.width(alive))
+        max_iter = LATER_PASS
+    return out
+
+
+class Paths(tuple):
+    """Per-path results of a batch: outcome (lobe 0..n_lobes-1, or n_lobes + loss cause index),
+    weight w, internal length L and the exit direction (dx, dy, dz) of escaped paths."""
+
+    __slots__ = ()
+
+    def __new__(cls, outcome, w, L, dx, dy, dz):
+        return super().__new__(cls, (outcome, w, L, dx, dy, dz))
+
+    outcome = property(lambda s: s[0])
+    w = property(lambda s: s[1])
+    L = property(lambda s: s[2])
+    direction = property(lambda s: (s[3], s[4], s[5]))
+
+
+def tally_slot(mod, lay: Layout, paths: Paths):
+    """Histogram bin (lobe-major, then theta_o, then phi) of escaped paths; loss slot otherwise."""
+    UInt32 = mod.UInt32
+    dx, dy, dz = paths.direction
+    theta_o = dr.asin(dr.clip(dx, -1.0, 1.0))
+    phi = dr.atan2(dz, dy)
+    i_t = UInt32(dr.clip(dr.floor((theta_o * dr.inv_pi + 0.5) * lay.n_theta), 0, lay.n_theta - 1))
+    i_p = UInt32(dr.clip(dr.floor((phi * dr.inv_two_pi + 0.5) * lay.n_phi), 0, lay.n_phi - 1))
+    oc = paths.outcome
+    escaped = oc < lay.n_lobes
+    return dr.select(escaped, (oc * lay.n_theta + i_t) * lay.n_phi + i_p, UInt32(lay.n_bins) + (oc - lay.n_lobes))

@@ -1,0 +1,239 @@
+"""The ground-truth simulator against physics it must reproduce.
+
+Reference values are computed here independently (numpy quadrature of closed forms), never taken
+from the simulator's own earlier output. Tolerances are multiples of the Monte Carlo standard
+error that the simulator reports (``energy_stderr``, ``total_stderr``), or binomial errors of
+histogram bins computed in the test.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import fiberlab as fl
+from fiberlab.errors import FiberlabError
+
+ETA = 1.55
+RAYS = 1 << 21
+
+
+def fresnel_np(cos_i, eta):
+    """Unpolarised Fresnel reflectance written from (R_s + R_p)/2 with Snell's law — an independent
+    form of the formula the library implements in Walter's g-notation."""
+    cos_i = np.clip(cos_i, 0, 1)
+    sin_t2 = (1 - cos_i**2) / eta**2
+    cos_t = np.sqrt(np.maximum(1 - sin_t2, 0))
+    rs = (cos_i - eta * cos_t) / (cos_i + eta * cos_t)
+    rp = (eta * cos_i - cos_t) / (eta * cos_i + cos_t)
+    return np.where(sin_t2 >= 1, 1.0, 0.5 * (rs**2 + rp**2))
+
+
+def smooth_lobe_energy(p, theta_i, eta, mu_a=0.0, n=200_001):
+    """½∫A(p,h)dh for a smooth cylinder with the exact internal chord 2cosγt/cosθt (MATH.md §1.6)."""
+    h = np.linspace(-1, 1, n)
+    F = fresnel_np(math.cos(theta_i) * np.sqrt(1 - h**2), eta)
+    eta_p = math.sqrt(eta**2 - math.sin(theta_i) ** 2) / math.cos(theta_i)
+    cos_gt = np.sqrt(1 - (h / eta_p) ** 2)
+    cos_tt = math.sqrt(1 - (math.sin(theta_i) / eta) ** 2)
+    T = np.exp(-mu_a * 2 * cos_gt / cos_tt)
+    A = F if p == 0 else (1 - F) ** 2 * F ** (p - 1) * T**p
+    return 0.5 * np.trapezoid(A, h)
+
+
+def lobe_energy(sim, lobe, mu=0):
+    return float(sim["energy"].sel(lobe=lobe).isel(mu_a=mu)), float(sim["energy_stderr"].sel(lobe=lobe).isel(mu_a=mu))
+
+
+# --- energy bookkeeping ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("beta,theta_i,alpha_deg", [(0.1, 0.3, -2.0), (0.3, 1.2, 4.0), (0.02, 0.0, 0.0)])
+def test_energy_plus_loss_is_one_without_absorption(beta, theta_i, alpha_deg):
+    sim = fl.simulate(fl.Fiber(eta=ETA, beta=beta, alpha=fl.deg(alpha_deg)), theta_i, rays=RAYS, seed=3)
+    total = float(sim["energy"].sum("lobe").isel(mu_a=0) + sim["loss"].isel(mu_a=0))
+    se = float(sim["total_stderr"].isel(mu_a=0))
+    assert 0 < se < 0.01
+    assert abs(total - 1) < 4 * se + 1e-6, (total, se)
+    assert float(sim["loss"].isel(mu_a=0)) > 0          # rough fibers do shadow
+
+
+def test_smooth_fiber_loses_nothing_and_conserves_energy():
+    sim = fl.simulate(fl.Fiber(eta=ETA, beta=0.0), 0.7, rays=RAYS, seed=1)
+    assert float(sim["loss"].isel(mu_a=0)) == 0.0
+    total = float(sim["energy"].sum("lobe").isel(mu_a=0))
+    # weights are exactly 1 for a smooth surface; only float32 rounding and roulette noise remain
+    assert abs(total - 1) < 1e-3
+
+
+# --- smooth fiber against closed forms ------------------------------------------------------------
+
+@pytest.mark.parametrize("theta_i", [0.0, 0.6, 1.3])
+def test_smooth_lobe_energies_match_quadrature(theta_i):
+    sim = fl.simulate(fl.Fiber(eta=ETA, beta=0.0, mu_a=[0.0, 0.7]), theta_i, rays=RAYS, seed=5)
+    for mu_i, mu in enumerate((0.0, 0.7)):
+        for p, lobe in enumerate(("R", "TT", "TRT", "TRRT")):
+            e, se = lobe_energy(sim, lobe, mu_i)
+            ref = smooth_lobe_energy(p, theta_i, ETA, mu)
+            assert abs(e - ref) < 5 * se + 2e-5 * ref + 1e-7, (lobe, mu, e, ref, se)
+
+
+def test_smooth_reflection_is_specular_in_theta_and_quarter_cos_in_phi():
+    theta_i = float(fl.grid.LatLong(400, 100).theta[62])   # a bin centre, so -theta_i is one too
+    sim = fl.simulate(fl.Fiber(eta=ETA, beta=0.0), theta_i, rays=1 << 22, seed=2)
+    S = sim["S"].sel(lobe="R").isel(mu_a=0)
+    g = fl.grid.LatLong(400, 100)
+    power = S.values * g.solid_angle[:, None]
+    row = int(np.argmin(np.abs(g.theta + theta_i)))
+    assert power[row].sum() / power.sum() > 1 - 1e-6       # all R power at theta_o = -theta_i
+    # azimuth: per-radian density 1/4 cos(phi/2) F(cos theta_i cos(phi/2)); compare bin integrals
+    n = sim.attrs["rays"]
+    pe = g.phi_edges
+    fine = np.linspace(0, 1, 41)
+    expected = []
+    for a, b in zip(pe[:-1], pe[1:]):
+        ph = a + (b - a) * fine
+        dens = 0.25 * np.cos(ph / 2) * fresnel_np(math.cos(theta_i) * np.cos(ph / 2), ETA)
+        expected.append(np.trapezoid(dens, ph))
+    expected = np.array(expected)
+    got = power.sum(axis=0)
+    sigma = np.sqrt(expected * (1 - expected) / n)
+    z = (got - expected) / np.maximum(sigma, 1e-12)
+    assert np.abs(z).max() < 5.5, np.abs(z).max()
+    chi2 = float((z**2).sum())
+    assert chi2 < 400 + 5 * math.sqrt(800), chi2          # 400 bins: chi2 ~ 400 ± 28
+
+
+# --- absorption -----------------------------------------------------------------------------------
+
+def test_reweighted_absorption_equals_analog_absorption():
+    fib = fl.Fiber(eta=ETA, beta=0.1, alpha=fl.deg(-2))
+    compared = 0
+    for mu in (0.5, 2.0):
+        a = fl.simulate(fib, 0.5, rays=RAYS, seed=11, mu_a=[0.0, mu, 16.0]).sel(mu_a=mu)
+        b = fl.simulate(fib, 0.5, rays=RAYS, seed=12, mu_a=[mu], analog_absorption=True).isel(mu_a=0)
+        for lobe in ("R", "TT", "TRT", "TRRT"):
+            ea, sa = float(a["energy"].sel(lobe=lobe)), float(a["energy_stderr"].sel(lobe=lobe))
+            if ea * RAYS < 400:        # analog tallies need >= ~400 surviving photons for a normal error
+                continue
+            compared += 1
+            eb, sb = float(b["energy"].sel(lobe=lobe)), float(b["energy_stderr"].sel(lobe=lobe))
+            assert abs(ea - eb) < 4.5 * math.hypot(sa, sb) + 1e-9, (mu, lobe, ea, eb, sa, sb)
+    assert compared >= 6
+
+
+def test_energy_decreases_with_absorption():
+    mus = [0.0, 0.003, 0.06, 0.5, 2.0, 16.0]
+    sim = fl.simulate(fl.Fiber(eta=ETA, beta=0.04, mu_a=mus), 0.5, rays=1 << 19, seed=4)
+    for lobe in ("TT", "TRT", "TRRT", "rest"):
+        e = sim["energy"].sel(lobe=lobe).values
+        assert np.all(np.diff(e) < 0), (lobe, e)
+        assert e[-1] > 0                                      # tiny, but tallied at full precision
+    r = sim["energy"].sel(lobe="R").values
+    assert np.all(r == r[0])                                  # R never enters the fiber
+
+
+# --- determinism ----------------------------------------------------------------------------------
+
+def test_same_seed_is_bit_identical_and_seeds_agree_within_noise():
+    fib = fl.Fiber(eta=ETA, beta=0.08, alpha=fl.deg(3), mu_a=[0, 0.25])
+    a = fl.simulate(fib, 0.4, rays=1 << 20, seed=7)
+    b = fl.simulate(fib, 0.4, rays=1 << 20, seed=7)
+    c = fl.simulate(fib, 0.4, rays=1 << 20, seed=8)
+    assert np.array_equal(a["S"].values, b["S"].values)
+    assert np.array_equal(a["energy"].values, b["energy"].values)
+    assert not np.array_equal(a["S"].values, c["S"].values)
+    se = np.hypot(a["energy_stderr"].values, c["energy_stderr"].values)
+    assert np.all(np.abs(a["energy"].values - c["energy"].values) < 4.5 * se + 1e-9)
+
+
+def test_batches_split_does_not_change_statistics():
+    """A run spanning several batches agrees with the single-batch estimate within noise."""
+    from fiberlab import simulator
+
+    fib = fl.Fiber(eta=ETA, beta=0.1)
+    big = fl.simulate(fib, 0.2, rays=simulator.BATCH + (1 << 18), seed=1)
+    small = fl.simulate(fib, 0.2, rays=1 << 20, seed=2)
+    se = np.hypot(big["energy_stderr"].values, small["energy_stderr"].values)
+    assert np.all(np.abs(big["energy"].values - small["energy"].values) < 4.5 * se + 1e-9)
+
+
+# --- roughness and tilt ---------------------------------------------------------------------------
+
+def test_rough_reflection_width_is_sqrt2_beta_cos_half_phi():
+    """Paper eq. 6: the R exit-angle std is sqrt(2) beta cos(phi/2) for small beta (alpha = 0)."""
+    beta, theta_i = 0.02, 0.3
+    res = (36, 2000)                                           # fine theta bins: 0.09 degrees
+    sim = fl.simulate(fl.Fiber(eta=ETA, beta=beta), theta_i, rays=1 << 22, seed=9, resolution=res)
+    S = sim["S"].sel(lobe="R").isel(mu_a=0).values
+    g = fl.grid.LatLong(*res)
+    P = S * g.solid_angle[:, None]
+    for j in (18, 24, 28, 31):                                 # phi from ~0 to ~2.4 rad
+        col = P[:, j]
+        mean = (col * g.theta).sum() / col.sum()
+        std = math.sqrt((col * (g.theta - mean) ** 2).sum() / col.sum())
+        predicted = math.sqrt(2) * beta * math.cos(g.phi[j] / 2)
+        assert abs(std / predicted - 1) < 0.06, (g.phi[j], std, predicted)
+
+
+@pytest.mark.parametrize("alpha_deg", [3.0, -3.0])
+def test_scale_tilt_sign_puts_R_at_theta_i_plus_theta_o_equal_2alpha(alpha_deg):
+    """Convention: the scale normal is tilted toward +x by alpha, so R peaks at theta_i+theta_o = +2 alpha."""
+    alpha, theta_i = fl.deg(alpha_deg), 0.3
+    res = (40, 1000)
+    sim = fl.simulate(fl.Fiber(eta=ETA, beta=0.005, alpha=alpha), theta_i, rays=1 << 20, seed=1, resolution=res)
+    g = fl.grid.LatLong(*res)
+    P = sim["S"].sel(lobe="R").isel(mu_a=0).values * g.solid_angle[:, None]
+    col = P[:, 19:21].sum(axis=1)                              # phi ~ 0 (h ~ 0)
+    mean = (col * g.theta).sum() / col.sum()
+    # at phi = 0 the exact cone is theta_o = 2 alpha - theta_i (mirror about the tilted normal)
+    assert abs((theta_i + mean) - 2 * alpha) < 0.1 * abs(2 * alpha)
+
+
+# --- media and edge cases -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("eta", [1.0, 0.8, 1.55 / 1.33])
+def test_index_matched_and_low_index_fibers_work(eta):
+    sim = fl.simulate(fl.Fiber(eta=eta, beta=0.05), 0.4, rays=1 << 18, seed=1)
+    assert np.isfinite(sim["S"].values).all() and (sim["S"].values >= 0).all()
+    total = float(sim["energy"].sum("lobe").isel(mu_a=0) + sim["loss"].isel(mu_a=0))
+    assert abs(total - 1) < 4 * float(sim["total_stderr"].isel(mu_a=0)) + 1e-6
+    if eta == 1.0:                                            # index-matched: no reflection at all
+        assert float(sim["energy"].sel(lobe="R").isel(mu_a=0)) < 0.01
+
+
+def test_grazing_incidence_is_finite():
+    sim = fl.simulate(fl.Fiber(eta=ETA, beta=0.3, mu_a=[0, 16]), 1.5699, rays=1 << 16, seed=1)
+    for v in ("S", "energy", "loss", "energy_stderr"):
+        assert np.isfinite(sim[v].values).all() and (sim[v].values >= 0).all()
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(fiber=dict(eta=0.0)), "eta"), (dict(fiber=dict(eta=-1.5)), "eta"), (dict(fiber=dict(beta=-0.1)), "beta"),
+    (dict(fiber=dict(mu_a=-1)), "mu_a"), (dict(fiber=dict(eta=float("nan"))), "eta"),
+    (dict(fiber=dict(mu_a=[0, float("nan")])), "mu_a"), (dict(theta_i=math.pi / 2), "theta_i"),
+    (dict(theta_i=float("nan")), "theta_i"), (dict(rays=0), "rays"), (dict(rays=-5), "rays"),
+    (dict(rays=1.5), "rays"), (dict(resolution=(0, 100)), "resolution"), (dict(resolution=(400, -1)), "resolution"),
+    (dict(mu_a=[]), "mu_a"),
+])
+def test_bad_input_gets_a_clear_error(kwargs, match):
+    fiber_kw = dict(eta=ETA, beta=0.1)
+    fiber_kw.update(kwargs.pop("fiber", {}))
+    call = dict(theta_i=0.3, rays=1000)
+    call.update(kwargs)
+    with pytest.raises(FiberlabError, match=match):
+        fl.simulate(fl.Fiber(**fiber_kw), **call)
+
+
+def test_dataset_layout_matches_design():
+    sim = fl.simulate(fl.Fiber(eta=ETA, beta=0.05, mu_a=[0, 0.25]), 0.5, rays=1 << 16, seed=0)
+    assert sim["S"].dims == ("lobe", "mu_a", "theta_o", "phi")
+    assert sim["S"].shape == (5, 2, 100, 400)
+    assert list(sim.lobe.values) == ["R", "TT", "TRT", "TRRT", "rest"]
+    assert np.all(np.diff(sim.theta_o.values) > 0) and np.all(np.diff(sim.phi.values) > 0)
+    for key in ("eta", "beta", "alpha", "theta_i", "rays", "seed", "version", "seconds"):
+        assert key in sim.attrs
+    # S integrates back to the energies
+    g = fl.grid.LatLong(400, 100)
+    integral = (sim["S"].values * g.solid_angle[None, None, :, None]).sum(axis=(2, 3))
+    np.testing.assert_allclose(integral, sim["energy"].values, rtol=1e-9, atol=1e-15)
