@@ -11,6 +11,7 @@ __version__ = "0.1.0"
 from .errors import FiberlabError
 from .fiber import Fiber, deg
 from .grid import LOBES
+from . import models  # noqa: E402  (fl.models.get(...))
 
 
 def simulate(*args, **kwargs):
@@ -34,12 +35,4 @@ def load(path):
     return _load(path)
 
 
-def __getattr__(name):
-    if name == "models":
-        from . import models
-
-        return models
-    raise AttributeError(name)
-
-
-__all__ = ["Fiber", "deg", "simulate", "save", "load", "FiberlabError", "LOBES", "__version__"]
+__all__ = ["Fiber", "deg", "simulate", "save", "load", "FiberlabError", "LOBES", "__version__", "models"]

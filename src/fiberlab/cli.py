@@ -132,6 +132,32 @@ def model(
 
 
 @app.command()
+def compare(
+    file: Path = typer.Argument(..., help="a simulation file (.zarr / .nc) from `fiberlab simulate`"),
+    models: str = typer.Option("nonsep,deon2011,chiang2016", help="comma-separated model names"),
+    output: Path = typer.Option(..., "-o", "--output", help="PNG of the side-by-side comparison"),
+    mu_a: Optional[float] = typer.Option(None, "--mu-a", help="absorption value to compare (default: the first)"),
+    lobes: str = typer.Option("R,TT,TRT", help="lobes to compare"),
+):
+    """Each model against the simulation: per-lobe relative L1 errors and MC | model | ... images."""
+    from . import io
+    from . import models as _models
+    from .analysis.compare import compare_figure
+
+    names = [m.strip() for m in models.split(",") if m.strip()]
+    for n in names:
+        if n not in _models.names():
+            raise FiberlabError(f"--models: unknown model {n!r}; available: {', '.join(_models.names())}")
+    lobe_list = [l.strip() for l in lobes.split(",") if l.strip()]
+    ds = io.load(file)
+    if ds.attrs.get("kind") != "simulation":
+        raise FiberlabError(f"{file}: not a simulation (compare needs the output of `fiberlab simulate`)")
+    path, table = compare_figure(ds, output, models=names, mu_a=mu_a, lobes=lobe_list)
+    typer.echo(table)
+    console.print(f"wrote {path}")
+
+
+@app.command()
 def bench(
     what: str = typer.Argument("all", help="simulate, eval, sample, render or all"),
     rays: str = typer.Option("2**23", help="paths per timed simulator run"),

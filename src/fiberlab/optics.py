@@ -63,11 +63,22 @@ def smith_g1(cos_v, beta):
     ``cos_v`` is the cosine between the direction and the (shading) normal; the caller applies the
     side condition chi+((v.m)/(v.n)). G1 = 2 / (1 + erf(a) + exp(-a^2) / (a sqrt(pi))) with
     a = 1 / (beta tan theta_v); beta = 0 or normal incidence give a = inf and G1 = 1.
+
+    In single precision erf is evaluated as 1 - poly(t) exp(-a^2) (Abramowitz & Stegun 7.1.26,
+    absolute error 1.5e-7, i.e. float32 rounding), which shares its exponential with the second
+    term; double precision uses dr.erf. Not the rational fit of Walter eq. 27b (0.35 % error), which
+    would break the simulator's exact Smith normalisation.
     """
     c = dr.clip(cos_v, 0.0, 1.0)
     sin_v = dr.sqrt(dr.maximum(1.0 - c * c, 0.0))
     denom = beta * sin_v
     a = dr.select(denom > 1e-12 * c, c / dr.maximum(denom, 1e-30), 1e12)
     a = dr.minimum(a, 1e12)
-    g = 2.0 / (1.0 + dr.erf(a) + dr.exp(-a * a) / (dr.maximum(a, 1e-30) * 1.7724538509055159))
+    inv_a_sqrt_pi = 0.5641895835477563 / dr.maximum(a, 1e-30)
+    if dr.type_v(a) == dr.VarType.Float64 or isinstance(a, float):
+        g = 2.0 / (1.0 + dr.erf(a) + dr.exp(-a * a) * inv_a_sqrt_pi)
+    else:
+        t = 1.0 / (1.0 + 0.3275911 * a)
+        poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))))
+        g = 2.0 / (2.0 + dr.exp(-a * a) * (inv_a_sqrt_pi - poly))
     return dr.select(c > 0.0, dr.minimum(g, 1.0), 0.0)

@@ -129,8 +129,7 @@ def _dataset(tally: Tally, lay: Layout, fiber: Fiber, theta_i, rays, seed, mus, 
     ds.attrs.update(
         kind="simulation", eta=fiber.eta, beta=fiber.beta, alpha=fiber.alpha, theta_i=float(theta_i),
         rays=int(rays), seed=int(seed), version=__version__, seconds=float(seconds), backend=backend,
-        batch=tracer_batch(), max_interactions=tracer.MAX_INTERACTIONS, rr_start=tracer.RR_START,
-        rr_survive=tracer.RR_SURVIVE,
+        batch=tracer_batch(), max_interactions=tracer.MAX_INTERACTIONS,
     )
     return ds
 

@@ -18,9 +18,11 @@ One Dr.Jit kernel per pass traces a batch of paths:
   loss");
 * internal segments use the exact chord; the total internal length L is carried so that every
   absorption coefficient μ_a is tallied from the same path with weight exp(-μ_a L);
-* after RR_START internal segments a path survives each further interface with probability
-  RR_SURVIVE (weight / RR_SURVIVE: unbiased); a path still alive after MAX_INTERACTIONS is
-  tallied as truncation loss (documented in docs/simulator.md, measured there).
+* no Russian roulette: with F-proportional event selection the weight does not decay, and paths
+  trapped by total internal reflection escape with only ~1 % probability per interface, so a
+  fixed-survival roulette has infinite variance there. Paths run until they escape or reach
+  MAX_INTERACTIONS (then tallied as truncation loss: documented and measured in docs/simulator.md);
+  compaction makes the long tail cheap.
 
 Passes: the first pass runs every path for at most FIRST_PASS interactions (R, TT, TRT, TRRT all
 finish), then the survivors are compacted and continue in further passes, so rare long paths do
@@ -39,9 +41,7 @@ from ..optics import beckmann_sample_slope, fresnel_dielectric, smith_g1
 
 FIRST_PASS = 4          # interactions in pass 1: R=1, TT=2, TRT=3, TRRT=4
 LATER_PASS = 16         # interactions per later pass
-MAX_INTERACTIONS = 1024  # hard cap (truncation); with roulette the survival to here is < 1e-20
-RR_START = 8            # internal segments before Russian roulette starts
-RR_SURVIVE = 0.95       # survival probability per interface once roulette is on
+MAX_INTERACTIONS = 4096  # hard cap; what survives it is tallied as truncation loss
 
 # loss causes, tallied in slots after the histogram bins
 LOSS_CAUSES = ("shadowing", "backfacing", "truncation")
@@ -187,16 +187,11 @@ def _interact_loop(mod, prm: _Params, lay: Layout, max_iter: int, analog_mu,
         npz = pz + t * oz
         rn = dr.rsqrt(dr.maximum(npy * npy + npz * npz, 1e-30))
         new_seg = seg + 1
-        # unbiased Russian roulette on long internal paths
-        rr = new_seg > RR_START
-        # u4 < g1_o for a surviving path, so u4 / g1_o is a fresh uniform for the roulette
-        u_rr = u4 / dr.maximum(g1_o, 1e-30)
-        killed_rr = stays & rr & (u_rr >= RR_SURVIVE)
+        absorbed = stays & False
         if analog_mu is not None:
             # analog absorption (for validating the exp(-mu L) reweighting): the photon is absorbed
             # on this segment with probability 1 - exp(-mu t)
-            killed_rr = killed_rr | (stays & (rng.next_float32() >= dr.exp(-analog_mu * t)))
-        w_cont = dr.select(rr, w_new / RR_SURVIVE, w_new)
+            absorbed = stays & (rng.next_float32() >= dr.exp(-analog_mu * t))
 
         py = dr.select(stays, npy * rn, py)
         pz = dr.select(stays, npz * rn, pz)
@@ -205,10 +200,10 @@ def _interact_loop(mod, prm: _Params, lay: Layout, max_iter: int, analog_mu,
         dz = dr.select(stays | escaped, oz, dz)
         L = dr.select(stays, L + t, L)
         seg = dr.select(stays, new_seg, seg)
-        w = dr.select(stays, w_cont, w)
-        w = dr.select(killed_rr, 0.0, w)
+        w = dr.select(stays, w_new, w)
+        w = dr.select(absorbed, 0.0, w)
         n_int = dr.select(active, n_int + 1, n_int)
-        active = stays & ~killed_rr
+        active = stays & ~absorbed
         it += 1
     return py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active
 

@@ -1,0 +1,77 @@
+"""Longitudinal scattering function of d'Eon et al. 2011 and its exact sampler (d'Eon et al. 2013).
+
+    M(v, theta_cone, theta_o) = csch(1/v) / (2v) * exp(sin theta_cone sin theta_o / v)
+                                * I0(cos theta_cone cos theta_o / v)                 (paper eq. 5)
+
+With theta_cone = -theta_i this is the usual exp(-sin theta_i sin theta_o / v) form (MATH.md §1.2);
+M cos theta_o is a probability density in theta_o on [-pi/2, pi/2], close to a Gaussian of variance v
+around theta_cone for small v. It is the theta-marginal of a von Mises-Fisher lobe (kappa = 1/v)
+spread around the cone of directions at inclination theta_cone (MATH.md §2.1).
+
+A cone angle beyond +-pi/2 (an incident angle near the pole shifted by the scale tilt) describes the
+same cone as its reflection about the pole, pi sign(theta_cone) - theta_cone: only |cos theta_cone|
+matters (I0 is even). Both functions below use that reflected angle.
+"""
+from __future__ import annotations
+
+import drjit as dr
+
+from ..special import log1mexp, log_i0e
+
+__all__ = ["longitudinal_scattering", "log_longitudinal_scattering", "sample_longitudinal"]
+
+_V_MIN = 1e-30  # v is clamped here only to keep 1/v finite (lobes reach v ~ 1e-7: TT in water)
+
+
+def _fold_cone(theta_cone):
+    """Reflect a cone angle beyond the pole back into [-pi/2, pi/2] (same cone, |cos| kept)."""
+    beyond = dr.abs(theta_cone) > 0.5 * dr.pi
+    return dr.select(beyond, dr.copysign(dr.pi, theta_cone) - theta_cone, theta_cone)
+
+
+def log_longitudinal_scattering(v, theta_cone, theta_o):
+    """ln M(v, theta_cone, theta_o), without cancellation for any v > 0.
+
+    Using csch(1/v) = 2 e^{-1/v} / (1 - e^{-2/v}) and ln I0(a) = a + ln i0e(a), the three terms of
+    size 1/v in ln M combine exactly into -(1 - cos(theta_o - theta_cone))/v (MATH.md §1.2 "exact
+    log form", rearranged):
+
+        ln M = -2 sin^2((theta_o - theta_cone)/2) / v - ln v - ln(1 - e^{-2/v})
+               + ln i0e(cos theta_cone cos theta_o / v)
+    """
+    v = dr.maximum(v, _V_MIN)
+    inv_v = 1.0 / v
+    tc = _fold_cone(theta_cone)
+    a = dr.maximum(dr.cos(tc) * dr.cos(theta_o), 0.0) * inv_v
+    s = dr.sin(0.5 * (theta_o - tc))
+    return -2.0 * s * s * inv_v - dr.log(v) - log1mexp(2.0 * inv_v) + log_i0e(a)
+
+
+def longitudinal_scattering(v, theta_cone, theta_o):
+    """M(v, theta_cone, theta_o) of paper eq. 5 / d'Eon 2011, per unit theta_o and solid-angle
+    convention int M cos(theta_o) d theta_o = 1. Finite and >= 0 for all inputs (v clamped > 0)."""
+    return dr.exp(log_longitudinal_scattering(v, theta_cone, theta_o))
+
+
+def sample_longitudinal(u1, u2, v, theta_cone):
+    """Sample theta_o with density M(v, theta_cone, theta_o) cos(theta_o) (d'Eon et al. 2013).
+
+    Step 1 (vMF cosine, stable form of MATH.md §2.1):  u = 1 + v ln(u1 + (1 - u1) e^{-2/v}).
+        The log is evaluated as a log-sum-exp of ln u1 and ln(1 - u1) - 2/v, so nothing underflows
+        and u1 = 0 or 1 give finite results (u is clamped to [-1, 1]).
+    Step 2 (rotate about the cone): sin theta_o = u sin theta_c + sqrt(1 - u^2) cos(2 pi u2) cos theta_c,
+        with 1 - u^2 = (1 - u)(1 + u) formed from v ln(.) directly (no cancellation for small v).
+    """
+    v = dr.maximum(v, _V_MIN)
+    la = dr.log(dr.maximum(u1, 1e-38))
+    lb = dr.log(dr.maximum(1.0 - u1, 1e-38)) - 2.0 / v
+    hi = dr.maximum(la, lb)
+    lo = dr.minimum(la, lb)
+    log_sum = hi + dr.log(1.0 + dr.exp(lo - hi))            # ln(u1 + (1 - u1) e^{-2/v}) in [-2/v, 0]
+    one_minus_u = dr.clip(-v * log_sum, 0.0, 2.0)           # 1 - u
+    u = 1.0 - one_minus_u
+    sin_perp = dr.sqrt(dr.maximum(one_minus_u * (2.0 - one_minus_u), 0.0))   # sqrt(1 - u^2)
+    tc = _fold_cone(theta_cone)
+    st, ct = dr.sincos(tc)
+    sin_o = u * st + sin_perp * dr.cos(dr.two_pi * u2) * ct
+    return dr.asin(dr.clip(sin_o, -1.0, 1.0))

@@ -1,0 +1,202 @@
+"""d'Eon et al. 2011, "An Energy-Conserving Hair Reflectance Model": far-field, separable lobes.
+
+    S(theta_i, theta_o, phi) = sum_p M_p(v_p, theta_cone_p, theta_o) N_p(phi; theta_d)
+
+M_p is the longitudinal function of paper eq. 5 (:mod:`fiberlab.lobes.longitudinal`), N_p the
+azimuthal function of paper eq. 4 (:mod:`fiberlab.lobes.azimuthal`), theta_d = (theta_o - theta_i)/2
+drives Bravais' eta', the Fresnel factors and the absorption. See ``docs/deon2011.md``.
+
+Parameters from the :class:`~fiberlab.Fiber` (beta = Beckmann RMS slope alpha_b of the surface,
+alpha = scale tilt, eta, mu_a per unit radius):
+
+* Longitudinal standard deviation sqrt(v_p): the paper's non-separable widths taken at h = 0,
+  alpha = 0, theta = 0, with a per-interface tilt std of beta/sqrt(2) (NONSEPARABLE.md):
+  the exit angle changes by (eta z' - z) = eta - 1 per transmission and by 2 eta z' = 2 eta per
+  internal reflection (2 per external reflection), so for the p + 1 interfaces of order p
+
+      R:      sqrt(v_0) = sqrt(2) beta
+      p >= 1: sqrt(v_p) = (beta/sqrt(2)) sqrt(2 (eta - 1)^2 + (p - 1)(2 eta)^2)
+              (TT: (eta - 1) beta;  TRT: beta sqrt(((eta - 1)^2 2 + 4 eta^2) / 2))
+
+* Cone angle theta_cone_p = -(theta_i - s_p alpha): the lobe peaks at theta_i + theta_o ~ s_p alpha
+  with s = +2 (R), -1 (TT), -4 (TRT and every p >= 3). With the simulator's convention (scale normal
+  tilted toward +x by alpha) R peaks at theta_i + theta_o = +2 alpha.
+* Azimuthal roughness (variance of the wrapped Gaussian D): none for R (the smooth R azimuth
+  1/4 cos(phi/2) F), v_N = beta^2 / 2 for TT and 2 beta^2 for TRT and above (the paper's v_1,N, v_2,N).
+* Orders: R, TT, TRT, TRRT explicitly; the "rest" lobe sums the orders p = 4 .. max_order explicitly
+  (each with its own v_p, shift -4 alpha and Phi(p, h)) and adds the closed-form geometric remainder
+  of all orders p > max_order, sum_{p>P} A(p, h) = (1-F)^2 F^P T^{P+1} / (1 - F T), integrated over
+  h by the same quadrature and spread uniformly in phi (N = 1/(2 pi)) with M of order P + 1. Nothing
+  is dropped: at mu_a = 0 the lobes integrate to 1 up to the Gauss-Legendre error of int F dh.
+  ``max_order=None`` picks the smallest P in [4, 64] for which that remainder is <= 1e-4 of the
+  scattered power for |theta_d| <= 1.4 rad, for the least absorbing channel; closer to grazing the
+  remainder grows (at most ~1/(e (P + 1)) of the power, all of it near theta_d = pi/2).
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import numpy as np
+
+from ..errors import FiberlabError
+from ..grid import LOBES
+from ..lobes.azimuthal import (attenuation_residual, azimuthal_scattering_sum, residual_energy,
+                               smooth_reflection_azimuth)
+from ..lobes.longitudinal import longitudinal_scattering
+from ..special import gauss_legendre
+from .base import FiberModel
+
+__all__ = ["DEon2011", "longitudinal_std", "cone_shift", "azimuthal_variance"]
+
+#: bound on the residual (orders > max_order) used by the automatic choice of max_order
+RESIDUAL_TOLERANCE = 1e-4
+#: the automatic choice of max_order enforces the bound for |theta_d| up to this angle (radians)
+RESIDUAL_THETA_D_MAX = 1.4
+#: range of the automatic max_order
+AUTO_ORDER_RANGE = (4, 64)
+
+
+def longitudinal_std(p: int, eta: float, beta: float) -> float:
+    """sqrt(v_p), the std of theta_o of order p (the paper's widths at h = 0, alpha = 0, theta = 0;
+    per-interface tilt std beta/sqrt(2); derivative 2 for R, eta - 1 per transmission, 2 eta per
+    internal reflection, combined in quadrature)."""
+    if p == 0:
+        return math.sqrt(2.0) * beta
+    return beta / math.sqrt(2.0) * math.sqrt(2.0 * (eta - 1.0) ** 2 + (p - 1) * (2.0 * eta) ** 2)
+
+
+def cone_shift(p: int) -> float:
+    """s_p: the lobe of order p peaks at theta_i + theta_o ~ s_p alpha (+2 R, -1 TT, -4 p >= 2)."""
+    return {0: 2.0, 1: -1.0}.get(p, -4.0)
+
+
+def azimuthal_variance(p: int, beta: float) -> float:
+    """v_p,N of the wrapped Gaussian D: beta^2/2 for TT, 2 beta^2 for p >= 2 (R: smooth, 0)."""
+    if p == 0:
+        return 0.0
+    return 0.5 * beta * beta if p == 1 else 2.0 * beta * beta
+
+
+class DEon2011(FiberModel):
+    """Separable d'Eon 2011 fiber model with explicit orders (module docstring for parameters).
+
+    Options: ``n_nodes`` (Gauss-Legendre nodes in h, paper: 70), ``max_order`` (last explicit order
+    P >= 3 of the "rest" lobe; None = automatic), ``dtype``, ``backend``.
+    """
+
+    name = "deon2011"
+    lobe_names = LOBES
+
+    def __init__(self, fiber, *, n_nodes: int = 70, max_order: int | None = None,
+                 dtype: str = "float32", backend: str = "llvm"):
+        super().__init__(fiber, dtype=dtype, backend=backend)
+        f = self.fiber
+        if f.eta <= 1.0:
+            raise FiberlabError(
+                f"deon2011 needs eta > 1 (the analytic lobes assume a denser fiber; got eta = {f.eta}); "
+                "use the simulator for eta <= 1")
+        if f.beta <= 0.0:
+            raise FiberlabError(
+                f"deon2011 needs beta > 0 (its lobe widths are proportional to beta; got beta = {f.beta}); "
+                "use a small positive roughness such as 1e-3")
+        try:
+            n_nodes = int(n_nodes)
+        except (TypeError, ValueError):
+            raise FiberlabError(f"n_nodes must be an integer, got {n_nodes!r}") from None
+        if not 2 <= n_nodes <= 2000:
+            raise FiberlabError(f"n_nodes must be in [2, 2000], got {n_nodes}")
+        self.n_nodes = n_nodes
+        if max_order is None:
+            max_order = self._auto_max_order()
+        else:
+            try:
+                max_order = int(max_order)
+            except (TypeError, ValueError):
+                raise FiberlabError(f"max_order must be an integer or None, got {max_order!r}") from None
+            if not 3 <= max_order <= 500:
+                raise FiberlabError(f"max_order must be in [3, 500] (R..TRRT are explicit), got {max_order}")
+        self.max_order = max_order
+
+    # -- parameters ---------------------------------------------------------------------------------
+    def variance(self, p: int) -> float:
+        """v_p of the longitudinal function of order p."""
+        return longitudinal_std(p, self.fiber.eta, self.fiber.beta) ** 2
+
+    def _auto_max_order(self) -> int:
+        """Smallest P in AUTO_ORDER_RANGE whose remainder sum_{p>P} is <= RESIDUAL_TOLERANCE of the
+        scattered power for |theta_d| <= RESIDUAL_THETA_D_MAX (all channels; bisection, the
+        remainder decreases with P)."""
+        F64 = self.mod.Float64
+        f = self.fiber
+        x, w = gauss_legendre(self.n_nodes)
+        td = np.linspace(0.0, RESIDUAL_THETA_D_MAX, 36)
+        H, TD = np.meshgrid(x, td)                               # (n_theta_d, n_nodes)
+        h_arr, td_arr = F64(H.ravel()), F64(TD.ravel())
+        mus = list(f.mu_a)
+
+        def energy(p_min):   # 1/2 sum_k w_k sum_{p >= p_min} A(p, h_k), per channel and theta_d
+            res = attenuation_residual(p_min, h_arr, td_arr, f.eta, mus)
+            return [0.5 * (np.asarray(r, dtype=np.float64).reshape(H.shape) * w).sum(axis=1) for r in res]
+
+        # R energy 1/2 sum w F = 1 - 1/2 sum w (1 - F), since sum w = 2 and (1 - F) = sum_{p>=1} A at mu_a = 0
+        one_minus_f = np.asarray(attenuation_residual(1, h_arr, td_arr, f.eta, 0.0), dtype=np.float64)
+        r_energy = 1.0 - 0.5 * (one_minus_f.reshape(H.shape) * w).sum(axis=1)
+        total = [r_energy + e for e in energy(1)]
+
+        def ok(P):
+            return all(np.all(e <= RESIDUAL_TOLERANCE * t) for e, t in zip(energy(P + 1), total))
+
+        lo, hi = AUTO_ORDER_RANGE
+        if ok(lo):
+            return lo
+        if not ok(hi):
+            return hi
+        while hi - lo > 1:          # invariant: ok(hi), not ok(lo)
+            mid = (lo + hi) // 2
+            if ok(mid):
+                hi = mid
+            else:
+                lo = mid
+        return hi
+
+    def describe(self) -> dict:
+        return {"n_nodes": self.n_nodes, "max_order": self.max_order}
+
+    # -- evaluation -----------------------------------------------------------------------------------
+    def _M(self, p, theta_i, theta_o):
+        """M_p(v_p, theta_cone_p = -(theta_i - s_p alpha), theta_o) (paper eq. 5)."""
+        cone = -(theta_i - cone_shift(p) * self.fiber.alpha)
+        return longitudinal_scattering(self.variance(p), cone, theta_o)
+
+    def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
+        f = self.fiber
+        Float = self.Float
+        theta_i, theta_o, phi = Float(theta_i), Float(theta_o), Float(phi)
+        mus = list(f.mu_a)
+        n = len(mus)
+        theta_d = 0.5 * (theta_o - theta_i)
+        beta, eta, P, nodes = f.beta, f.eta, self.max_order, self.n_nodes
+
+        out = {}
+        # R: no azimuthal roughness (smooth R azimuth, MATH.md §1.5); no absorption.
+        s_r = self._M(0, theta_i, theta_o) * smooth_reflection_azimuth(phi, theta_d, eta)
+        dr.eval(s_r)
+        out["R"] = [s_r] * n
+        # TT, TRT, TRRT: M_p N_p (paper eqs. 4-5).
+        for p, name in ((1, "TT"), (2, "TRT"), (3, "TRRT")):
+            m = self._M(p, theta_i, theta_o)
+            dr.eval(m)
+            out[name] = azimuthal_scattering_sum([(p, azimuthal_variance(p, beta), m)],
+                                                 phi, theta_d, eta, mus, nodes)
+        # rest: explicit orders 4..P plus the closed-form remainder p > P (uniform in phi).
+        ms = [self._M(p, theta_i, theta_o) for p in range(4, P + 1)]
+        m_tail = self._M(P + 1, theta_i, theta_o)
+        dr.eval(ms, m_tail)
+        terms = [(p, azimuthal_variance(p, beta), m) for p, m in zip(range(4, P + 1), ms)]
+        explicit = (azimuthal_scattering_sum(terms, phi, theta_d, eta, mus, nodes) if terms
+                    else [dr.zeros(Float, dr.width(phi)) for _ in mus])
+        tail = residual_energy(P + 1, theta_d, eta, mus, nodes)
+        out["rest"] = [e + m_tail * dr.inv_two_pi * t for e, t in zip(explicit, tail)]
+        dr.eval(out["rest"])
+        return out

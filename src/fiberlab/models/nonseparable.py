@@ -1,0 +1,107 @@
+"""The non-separable fiber model of d'Eon, Marschner & Hanika 2014 (the paper in ``shared/seed``).
+
+    S_p(theta_i, theta_o, phi) = M(v_p(phi), theta_cone,p(phi), theta_o) N_p(phi)
+
+The longitudinal cone angle and variance of R and TT depend on the azimuth phi through the offset h
+(paper §2.3-2.4); TRT takes them at h = 0 and stays separable (§2.5). Cone angles and widths come
+from the Nusselt-disk maps of §2.2 (:mod:`fiberlab.lobes.nusselt`, which also records where the
+printed maps have the tilt sign flipped); N_p is d'Eon 2011's azimuthal function (paper eq. 4).
+
+========== =====================================================================================
+lobe       model
+========== =====================================================================================
+R          theta_cone from F_R at h = -sin(phi/2) (paper §2.3); v_R from the widths variant;
+           N_R = 1/4 cos(phi/2) F, no azimuthal roughness (paper: "like d'Eon 2011")
+TT         h from inverting Phi(1, h; eta'(theta_d)) = phi; theta_cone = asin x_TT (TIR at the exit:
+           -sign(theta_i) pi/2, paper §2.4); v_TT from the widths variant; N_TT with v_1,N = beta^2/2
+TRT        theta_cone and v at h = 0 (separable, §2.5); N_TRT with v_2,N = 2 beta^2
+TRRT, rest the paper gives no lobes beyond TRT: d'Eon 2011's (``models/deon2011.py``), identical
+           to the baseline's, so comparisons isolate the paper's three new lobes
+========== =====================================================================================
+
+Options: ``widths`` = "derived" (default; sqrt(v) = (beta/sqrt 2) |dx/dalpha| / cos theta_cone from
+the exact derivative of the composed maps) or "printed" (the formulas as read in the paper; its TT
+width is garbled, see docs/nonseparable.md for the measurement that picked the default);
+``n_nodes`` (Gauss-Legendre nodes, 70 as in the paper); ``max_order`` (for the d'Eon tail).
+"""
+from __future__ import annotations
+
+import drjit as dr
+
+from ..errors import FiberlabError
+from ..grid import LOBES
+from ..lobes.azimuthal import azimuthal_scattering_sum, smooth_reflection_azimuth
+from ..lobes.longitudinal import longitudinal_scattering
+from ..lobes.nusselt import lobe_geometry
+from .base import FiberModel
+from .deon2011 import DEon2011, azimuthal_variance
+
+__all__ = ["NonSeparable", "WIDTHS", "V_MIN"]
+
+WIDTHS = ("derived", "printed")
+#: floor on a lobe variance: at h = +-1 both width variants give v = 0 exactly (a delta in theta_o);
+#: the floor keeps M finite there, far below any width the simulator can resolve
+V_MIN = 1e-8
+
+
+class NonSeparable(FiberModel):
+    """The paper's R, TT and TRT lobes plus d'Eon 2011 higher orders (module docstring)."""
+
+    name = "nonsep"
+    lobe_names = LOBES
+
+    def __init__(self, fiber, *, widths: str = "derived", n_nodes: int = 70, max_order: int | None = None,
+                 dtype: str = "float32", backend: str = "llvm"):
+        if widths not in WIDTHS:
+            raise FiberlabError(f"widths must be one of {WIDTHS}, got {widths!r}")
+        # the d'Eon 2011 model validates eta > 1, beta > 0, n_nodes and max_order for both
+        self.tail = DEon2011(fiber, n_nodes=n_nodes, max_order=max_order, dtype=dtype, backend=backend)
+        super().__init__(fiber, dtype=dtype, backend=backend)
+        self.widths = widths
+        self.n_nodes = self.tail.n_nodes
+        self.max_order = self.tail.max_order
+
+    def describe(self) -> dict:
+        return {"widths": self.widths, "n_nodes": self.n_nodes, "max_order": self.max_order}
+
+    def geometry(self, p: int, theta_i, theta_o, phi):
+        """(theta_cone, v) of lobe p = 0, 1, 2 at (theta_i, theta_o, phi) (paper §2.3-2.5)."""
+        f = self.fiber
+        # R's width is linearised at alpha = 0 (the paper's §2.3), TT's and TRT's at the actual tilt:
+        # what the simulator favours (docs/nonseparable.md). The derived geometry (TT's h(phi), via
+        # eta'(theta_d)) is taken at the specular theta_d = -theta_i rather than at each theta_o, so
+        # that M_p(phi, .) stays a normalised density in theta_o; the printed variant keeps the
+        # paper's theta_d.
+        if self.widths == "derived":
+            theta_o = -theta_i
+        cone, v = lobe_geometry(p, theta_i, theta_o, phi, eta=f.eta, alpha=f.alpha, beta=f.beta,
+                                widths=self.widths, width_alpha=0.0 if p == 0 else None)
+        return cone, dr.maximum(v, V_MIN)
+
+    def longitudinal(self, p: int, theta_i, theta_o, phi):
+        """M_p(v_p(phi), theta_cone,p(phi), theta_o), the non-separable longitudinal function."""
+        cone, v = self.geometry(p, theta_i, theta_o, phi)
+        return longitudinal_scattering(v, cone, theta_o)
+
+    def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
+        f = self.fiber
+        Float = self.Float
+        theta_i, theta_o, phi = Float(theta_i), Float(theta_o), Float(phi)
+        mus = list(f.mu_a)
+        theta_d = 0.5 * (theta_o - theta_i)
+        out = {}
+        # R (§2.3): no absorption, no azimuthal roughness
+        s_r = self.longitudinal(0, theta_i, theta_o, phi) * smooth_reflection_azimuth(phi, theta_d, f.eta)
+        dr.eval(s_r)
+        out["R"] = [s_r] * len(mus)
+        # TT (§2.4) and TRT (§2.5): M_p depends on phi (TT) but not on h, so it is the weight of the
+        # h-quadrature of N_p (paper eq. 4)
+        for p, name in ((1, "TT"), (2, "TRT")):
+            m = self.longitudinal(p, theta_i, theta_o, phi)
+            dr.eval(m)
+            out[name] = azimuthal_scattering_sum([(p, azimuthal_variance(p, f.beta), m)],
+                                                 phi, theta_d, f.eta, mus, self.n_nodes)
+        # TRRT and beyond: d'Eon 2011
+        tail = self.tail.lobes(theta_i, theta_o, phi)
+        out["TRRT"], out["rest"] = tail["TRRT"], tail["rest"]
+        return out
