@@ -157,6 +157,25 @@ def compare(
     console.print(f"wrote {path}")
 
 
+@app.command("sample-study")
+def sample_study(
+    output: Path = typer.Option(Path("fig6.png"), "-o", "--output", help="PNG in the layout of the paper's Fig. 6"),
+    samples: str = typer.Option("1e5", help="samples per panel"),
+    convergence_samples: str = typer.Option("1e4", help="samples per (beta, theta_i) of the convergence table"),
+    cap: int = typer.Option(32, help="most iterations tried when measuring convergence"),
+):
+    """The paper's Fig. 6 (eval, then 1, 2, 3, 4, 5, 10 iterations) and its convergence claim."""
+    from . import models
+    from .analysis import sample_study as ss
+    from .fiber import Fiber
+
+    path = ss.figure6(output, n=parse_count(samples, "--samples"))
+    console.print(f"wrote {path}")
+    table = ss.convergence(lambda b: models.get("nonsep", Fiber(eta=1.55, beta=b), max_order=5),
+                           n=parse_count(convergence_samples, "--convergence-samples"), cap=cap)
+    typer.echo(ss.format_convergence(table))
+
+
 @app.command()
 def bench(
     what: str = typer.Argument("all", help="simulate, eval, sample, render or all"),

@@ -46,6 +46,23 @@ class FiberModel:
         """Per-lobe S per steradian: {lobe: [Float per channel]} at arrays of equal width."""
         raise NotImplementedError
 
+    # -- importance sampling (implemented per model in fiberlab.sampling) -------------------------
+    #: number of uniform random numbers sample() consumes per direction
+    sample_dimensions: int = 0
+
+    def sample(self, wi, u):
+        """Draw an exit direction for the incident direction ``wi``.
+
+        ``u``: a list of ``sample_dimensions`` Floats in [0, 1). Returns ``(wo, weight, pdf)``:
+        wo a tuple (x, y, z) of Floats (unit vector, fiber frame), weight a list (one Float per
+        channel) = S(wi, wo) / pdf, pdf the solid-angle density of wo (what :meth:`pdf` returns).
+        """
+        raise NotImplementedError(f"{self.name} has no sampler")
+
+    def pdf(self, wi, wo):
+        """Solid-angle density with which :meth:`sample` draws ``wo`` given ``wi``."""
+        raise NotImplementedError(f"{self.name} has no sampler")
+
     # -- built on lobes() -------------------------------------------------------------------------
     def eval(self, wi, wo) -> list:
         """S(wi, wo) per steradian, one Float per channel; wi, wo unit Array3f in the fiber frame."""

@@ -405,6 +405,19 @@ class Chiang2016(FiberModel):
             out = {k: [v if dr.width(v) == n else dr.zeros(F, n) + v for v in vals] for k, vals in out.items()}
         return out
 
+    # -- sampling (fiberlab.sampling.chiang2016) ----------------------------------------------------
+    sample_dimensions = 4
+
+    def sample(self, wi, u):
+        from ..sampling.chiang2016 import sample
+
+        return sample(self, wi, u)
+
+    def pdf(self, wi, wo):
+        from ..sampling.chiang2016 import pdf
+
+        return pdf(self, wi, wo)
+
     def describe(self) -> dict:
         return dict(beta_m=self.beta_m, beta_n=self.beta_n, bessel=self.bessel, n_nodes=int(self.n_nodes),
                     v0=self.v[0], s=self.s)

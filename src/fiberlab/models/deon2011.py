@@ -31,6 +31,11 @@ alpha = scale tilt, eta, mu_a per unit radius):
   ``max_order=None`` picks the smallest P in [4, 64] for which that remainder is <= 1e-4 of the
   scattered power for |theta_d| <= 1.4 rad, for the least absorbing channel; closer to grazing the
   remainder grows (at most ~1/(e (P + 1)) of the power, all of it near theta_d = pi/2).
+* ``azimuthal``: "table" (default) reads every N_p (p = 1..P) and the remainder's energy from an
+  :class:`~fiberlab.lobes.azimuthal_table.AzimuthalTable` built once per material from the same
+  quadrature (float64; bilinear in phi, cubic in cos theta_d, <= 0.5 % relative L1 per theta_d,
+  see that module) and evaluates all lobes in one kernel; "quadrature" runs the n_nodes-point
+  h-quadrature at every evaluation (the reference the table is validated against).
 """
 from __future__ import annotations
 
@@ -40,14 +45,19 @@ import drjit as dr
 import numpy as np
 
 from ..errors import FiberlabError
+from ..frame import angles
 from ..grid import LOBES
 from ..lobes.azimuthal import (attenuation_residual, azimuthal_scattering_sum, residual_energy,
                                smooth_reflection_azimuth)
+from ..lobes.azimuthal_table import get_table
 from ..lobes.longitudinal import longitudinal_scattering
 from ..special import gauss_legendre
 from .base import FiberModel
 
-__all__ = ["DEon2011", "longitudinal_std", "cone_shift", "azimuthal_variance"]
+__all__ = ["DEon2011", "longitudinal_std", "cone_shift", "azimuthal_variance", "AZIMUTHAL"]
+
+#: ways of evaluating N_p: tabulated once per material (default) or by quadrature at every call
+AZIMUTHAL = ("table", "quadrature")
 
 #: bound on the residual (orders > max_order) used by the automatic choice of max_order
 RESIDUAL_TOLERANCE = 1e-4
@@ -55,6 +65,17 @@ RESIDUAL_TOLERANCE = 1e-4
 RESIDUAL_THETA_D_MAX = 1.4
 #: range of the automatic max_order
 AUTO_ORDER_RANGE = (4, 64)
+
+
+def lazy_eval(model, wi, wo) -> list:
+    """sum over lobes of ``model._lobes(..., evaluate=False)`` at the directions wi, wo (fiber
+    frame): :meth:`FiberModel.eval` without evaluating each lobe on its own."""
+    ti, pi_ = angles(wi[0], wi[1], wi[2])
+    to, po = angles(wo[0], wo[1], wo[2])
+    total = None
+    for chans in model._lobes(ti, to, po - pi_, evaluate=False).values():
+        total = list(chans) if total is None else [a + b for a, b in zip(total, chans)]
+    return total
 
 
 def longitudinal_std(p: int, eta: float, beta: float) -> float:
@@ -82,15 +103,21 @@ class DEon2011(FiberModel):
     """Separable d'Eon 2011 fiber model with explicit orders (module docstring for parameters).
 
     Options: ``n_nodes`` (Gauss-Legendre nodes in h, paper: 70), ``max_order`` (last explicit order
-    P >= 3 of the "rest" lobe; None = automatic), ``dtype``, ``backend``.
+    P >= 3 of the "rest" lobe; None = automatic), ``azimuthal`` ("table" or "quadrature"),
+    ``dtype``, ``backend``.
     """
 
     name = "deon2011"
     lobe_names = LOBES
 
-    def __init__(self, fiber, *, n_nodes: int = 70, max_order: int | None = None,
+    def __init__(self, fiber, *, n_nodes: int = 70, max_order: int | None = None, azimuthal: str = "table",
                  dtype: str = "float32", backend: str = "llvm"):
+        if azimuthal not in AZIMUTHAL:
+            raise FiberlabError(f"azimuthal must be one of {AZIMUTHAL}, got {azimuthal!r}")
         super().__init__(fiber, dtype=dtype, backend=backend)
+        self.azimuthal = azimuthal
+        self.backend = backend
+        self._table = None
         f = self.fiber
         if f.eta <= 1.0:
             raise FiberlabError(
@@ -161,7 +188,19 @@ class DEon2011(FiberModel):
         return hi
 
     def describe(self) -> dict:
-        return {"n_nodes": self.n_nodes, "max_order": self.max_order}
+        return {"n_nodes": self.n_nodes, "max_order": self.max_order, "azimuthal": self.azimuthal}
+
+    @property
+    def table(self):
+        """The :class:`~fiberlab.lobes.azimuthal_table.AzimuthalTable` of this material: N_p for
+        p = 1..max_order and the remainder energy of the orders > max_order (built on first use,
+        shared between models of the same material)."""
+        if self._table is None:
+            f = self.fiber
+            terms = [(p, azimuthal_variance(p, f.beta)) for p in range(1, self.max_order + 1)]
+            self._table = get_table(f.eta, terms, tuple(f.mu_a), n_nodes=self.n_nodes,
+                                    tail_order=self.max_order + 1, backend=self.backend)
+        return self._table
 
     # -- evaluation -----------------------------------------------------------------------------------
     def _M(self, p, theta_i, theta_o):
@@ -170,6 +209,51 @@ class DEon2011(FiberModel):
         return longitudinal_scattering(self.variance(p), cone, theta_o)
 
     def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
+        return self._lobes(theta_i, theta_o, phi, evaluate=True)
+
+    def eval(self, wi, wo) -> list:
+        """S(wi, wo) (as :meth:`FiberModel.eval`), with the lobes left unevaluated so that the
+        table path is a single kernel from the directions to the sum."""
+        return lazy_eval(self, wi, wo)
+
+    def _lobes(self, theta_i, theta_o, phi, evaluate: bool) -> dict[str, list]:
+        if self.azimuthal == "table":
+            Float = self.Float
+            out = self._table_lobes(Float(theta_i), Float(theta_o), Float(phi), self.lobe_names)
+            if evaluate:
+                dr.eval(out)
+            return out
+        return self._quadrature_lobes(theta_i, theta_o, phi)
+
+    def _table_lobes(self, theta_i, theta_o, phi, which) -> dict[str, list]:
+        """The lobes in ``which`` with every N_p read from :attr:`table` (no dr.eval: one kernel)."""
+        f = self.fiber
+        n = len(f.mu_a)
+        P = self.max_order
+        theta_d = 0.5 * (theta_o - theta_i)
+        cos_d = dr.cos(theta_d)
+        orders = [p for name, p in (("TT", 1), ("TRT", 2), ("TRRT", 3)) if name in which]
+        if "rest" in which:
+            orders += list(range(4, P + 1))
+        N = self.table.orders_at(orders, phi, cos_d) if orders else {}
+        out = {}
+        if "R" in which:
+            s_r = self._M(0, theta_i, theta_o) * smooth_reflection_azimuth(phi, theta_d, f.eta)
+            out["R"] = [s_r] * n
+        for p, name in ((1, "TT"), (2, "TRT"), (3, "TRRT")):
+            if name in which:
+                m = self._M(p, theta_i, theta_o)
+                out[name] = [m * v for v in N[p]]
+        if "rest" in which:
+            acc = [0.0] * n
+            for p in range(4, P + 1):
+                m = self._M(p, theta_i, theta_o)
+                acc = [dr.fma(m, v, a) for v, a in zip(N[p], acc)]
+            m_tail = self._M(P + 1, theta_i, theta_o) * dr.inv_two_pi
+            out["rest"] = [dr.fma(m_tail, t, a) for t, a in zip(self.table.tail_at(cos_d), acc)]
+        return out
+
+    def _quadrature_lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
         f = self.fiber
         Float = self.Float
         theta_i, theta_o, phi = Float(theta_i), Float(theta_o), Float(phi)
@@ -200,3 +284,18 @@ class DEon2011(FiberModel):
         out["rest"] = [e + m_tail * dr.inv_two_pi * t for e, t in zip(explicit, tail)]
         dr.eval(out["rest"])
         return out
+
+    # -- sampling (fiberlab.sampling.fixed_point) -----------------------------------------------------
+    sample_dimensions = 6
+
+    def sample(self, wi, u, iterations: int | None = None, weights: str = "eval"):
+        """d'Eon et al. 2013: h, lobe, M, then the Gaussian azimuth (one iteration is exact)."""
+        from ..sampling import fixed_point
+
+        it = fixed_point.DEFAULT_ITERATIONS if iterations is None else iterations
+        return fixed_point.sample(self, wi, u, iterations=it, weights=weights)
+
+    def pdf(self, wi, wo):
+        from ..sampling import fixed_point
+
+        return fixed_point.pdf(self, wi, wo)

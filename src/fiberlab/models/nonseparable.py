@@ -22,7 +22,10 @@ TRRT, rest the paper gives no lobes beyond TRT: d'Eon 2011's (``models/deon2011.
 Options: ``widths`` = "derived" (default; sqrt(v) = (beta/sqrt 2) |dx/dalpha| / cos theta_cone from
 the exact derivative of the composed maps) or "printed" (the formulas as read in the paper; its TT
 width is garbled, see docs/nonseparable.md for the measurement that picked the default);
-``n_nodes`` (Gauss-Legendre nodes, 70 as in the paper); ``max_order`` (for the d'Eon tail).
+``n_nodes`` (Gauss-Legendre nodes, 70 as in the paper); ``max_order`` (for the d'Eon tail);
+``azimuthal`` = "table" (default: every N_p from the d'Eon tail's AzimuthalTable, all lobes in one
+kernel; S_TT = M_TT(phi, theta_o) N_TT(phi, theta_d) still factors because M_TT does not depend on
+h) or "quadrature" (the h-quadrature at every evaluation, the reference).
 """
 from __future__ import annotations
 
@@ -31,10 +34,11 @@ import drjit as dr
 from ..errors import FiberlabError
 from ..grid import LOBES
 from ..lobes.azimuthal import azimuthal_scattering_sum, smooth_reflection_azimuth
+from .deon2011 import azimuthal_variance
 from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.nusselt import lobe_geometry
 from .base import FiberModel
-from .deon2011 import DEon2011, azimuthal_variance
+from .deon2011 import DEon2011, lazy_eval
 
 __all__ = ["NonSeparable", "WIDTHS", "V_MIN"]
 
@@ -51,18 +55,26 @@ class NonSeparable(FiberModel):
     lobe_names = LOBES
 
     def __init__(self, fiber, *, widths: str = "derived", n_nodes: int = 70, max_order: int | None = None,
-                 dtype: str = "float32", backend: str = "llvm"):
+                 azimuthal: str = "table", dtype: str = "float32", backend: str = "llvm"):
         if widths not in WIDTHS:
             raise FiberlabError(f"widths must be one of {WIDTHS}, got {widths!r}")
-        # the d'Eon 2011 model validates eta > 1, beta > 0, n_nodes and max_order for both
-        self.tail = DEon2011(fiber, n_nodes=n_nodes, max_order=max_order, dtype=dtype, backend=backend)
+        # the d'Eon 2011 model validates eta > 1, beta > 0, n_nodes, max_order and azimuthal for both
+        self.tail = DEon2011(fiber, n_nodes=n_nodes, max_order=max_order, azimuthal=azimuthal,
+                             dtype=dtype, backend=backend)
         super().__init__(fiber, dtype=dtype, backend=backend)
         self.widths = widths
         self.n_nodes = self.tail.n_nodes
         self.max_order = self.tail.max_order
+        self.azimuthal = self.tail.azimuthal
 
     def describe(self) -> dict:
-        return {"widths": self.widths, "n_nodes": self.n_nodes, "max_order": self.max_order}
+        return {"widths": self.widths, "n_nodes": self.n_nodes, "max_order": self.max_order,
+                "azimuthal": self.azimuthal}
+
+    @property
+    def table(self):
+        """The AzimuthalTable shared with the d'Eon tail (N_p, p = 1..max_order)."""
+        return self.tail.table
 
     def geometry(self, p: int, theta_i, theta_o, phi):
         """(theta_cone, v) of lobe p = 0, 1, 2 at (theta_i, theta_o, phi) (paper §2.3-2.5)."""
@@ -84,6 +96,36 @@ class NonSeparable(FiberModel):
         return longitudinal_scattering(v, cone, theta_o)
 
     def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
+        return self._lobes(theta_i, theta_o, phi, evaluate=True)
+
+    def eval(self, wi, wo) -> list:
+        """S(wi, wo) (as :meth:`FiberModel.eval`); the table path is one kernel."""
+        return lazy_eval(self, wi, wo)
+
+    def _lobes(self, theta_i, theta_o, phi, evaluate: bool) -> dict[str, list]:
+        if self.azimuthal == "table":
+            Float = self.Float
+            out = self._table_lobes(Float(theta_i), Float(theta_o), Float(phi))
+            if evaluate:
+                dr.eval(out)
+            return out
+        return self._quadrature_lobes(theta_i, theta_o, phi)
+
+    def _table_lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
+        f = self.fiber
+        n = len(f.mu_a)
+        theta_d = 0.5 * (theta_o - theta_i)
+        N = self.table.orders_at([1, 2], phi, dr.cos(theta_d))
+        out = {}
+        s_r = self.longitudinal(0, theta_i, theta_o, phi) * smooth_reflection_azimuth(phi, theta_d, f.eta)
+        out["R"] = [s_r] * n
+        for p, name in ((1, "TT"), (2, "TRT")):
+            m = self.longitudinal(p, theta_i, theta_o, phi)
+            out[name] = [m * v for v in N[p]]
+        out.update(self.tail._table_lobes(theta_i, theta_o, phi, ("TRRT", "rest")))
+        return out
+
+    def _quadrature_lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
         f = self.fiber
         Float = self.Float
         theta_i, theta_o, phi = Float(theta_i), Float(theta_o), Float(phi)
@@ -105,3 +147,18 @@ class NonSeparable(FiberModel):
         tail = self.tail.lobes(theta_i, theta_o, phi)
         out["TRRT"], out["rest"] = tail["TRRT"], tail["rest"]
         return out
+
+    # -- sampling (fiberlab.sampling.fixed_point) -----------------------------------------------------
+    sample_dimensions = 6
+
+    def sample(self, wi, u, iterations: int | None = None, weights: str = "eval"):
+        """The paper's fixed-point sampler (§3); iterations default to 6 (Fig. 7)."""
+        from ..sampling import fixed_point
+
+        it = fixed_point.DEFAULT_ITERATIONS if iterations is None else iterations
+        return fixed_point.sample(self, wi, u, iterations=it, weights=weights)
+
+    def pdf(self, wi, wo):
+        from ..sampling import fixed_point
+
+        return fixed_point.pdf(self, wi, wo)

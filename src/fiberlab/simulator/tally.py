@@ -19,7 +19,7 @@ import math
 import drjit as dr
 import numpy as np
 
-from .tracer import LOSS_CAUSES, Layout, tally_slot
+from .tracer import LOSS_CAUSES, Layout
 
 _LOG_TARGET = 62 * math.log(2.0)  # batch sums stay below 2^62 < 2^64
 
@@ -57,7 +57,7 @@ class Tally:
         """Accumulate one batch of traced paths (tracer.trace_batch). ``zero_absorption`` tallies
         every μ channel as if L = 0 (for analog absorption, already applied by the tracer)."""
         mod, F, U32, U64 = self.mod, self.mod.Float, self.mod.UInt32, self.mod.UInt64
-        slot = tally_slot(mod, self.lay, paths)
+        slot = paths.slot
         w, L = paths.w, (dr.zeros(F, dr.width(paths.w)) if zero_absorption else paths.L)
         n = dr.width(slot)
         G = self.n_groups

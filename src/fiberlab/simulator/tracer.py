@@ -24,12 +24,11 @@ One Dr.Jit kernel per pass traces a batch of paths:
   MAX_INTERACTIONS (then tallied as truncation loss: documented and measured in docs/simulator.md);
   compaction makes the long tail cheap.
 
-Passes: the first pass runs every path for at most FIRST_PASS interactions (R, TT, TRT, TRRT all
-finish), then the survivors are compacted and continue in further passes, so rare long paths do
-not hold whole SIMD groups back.
+Passes: the first pass runs every path for at most FIRST_PASS interactions (R and TT finish); the
+survivors are compacted inside the same kernel (dr.scatter_inc) and continue in further passes, so
+rare long paths do not hold whole SIMD groups back.
 
-Outputs per path (in ray order): the outcome (lobe or loss cause), the weight, L and the exit
-direction; :func:`tally_slot` turns them into histogram slots.
+Outputs per path (in ray order): its tally slot (histogram bin or loss cause), weight and L.
 """
 from __future__ import annotations
 
@@ -39,8 +38,8 @@ import drjit as dr
 
 from ..optics import beckmann_sample_slope, fresnel_dielectric, smith_g1
 
-FIRST_PASS = 4          # interactions in pass 1: R=1, TT=2, TRT=3, TRRT=4
-LATER_PASS = 16         # interactions per later pass
+FIRST_PASS = 2           # interactions in pass 1: R and TT finish
+LATER_PASS = 8           # interactions per later pass
 MAX_INTERACTIONS = 4096  # hard cap; what survives it is tallied as truncation loss
 
 # loss causes, tallied in slots after the histogram bins
@@ -98,11 +97,11 @@ def _dot(ax, ay, az, bx, by, bz):
 
 @dr.syntax
 def _interact_loop(mod, prm: _Params, lay: Layout, max_iter: int, analog_mu,
-                   py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active):
+                   py, pz, dx, dy, dz, w, L, seg, rng, outcome, active):
     """Advance each active path by up to ``max_iter`` interface interactions.
 
     State: position (py, pz) on the unit circle, propagation direction d, weight w, internal
-    length L, internal segment count seg, interaction count n_int, RNG. A path that escapes or is
+    length L, internal segment count seg, RNG. A path that escapes or is
     lost records its ``outcome`` (lobe index, or n_lobes + loss cause) and becomes inactive.
     """
     Float, UInt32 = mod.Float, mod.UInt32
@@ -202,10 +201,9 @@ def _interact_loop(mod, prm: _Params, lay: Layout, max_iter: int, analog_mu,
         seg = dr.select(stays, new_seg, seg)
         w = dr.select(stays, w_new, w)
         w = dr.select(absorbed, 0.0, w)
-        n_int = dr.select(active, n_int + 1, n_int)
         active = stays & ~absorbed
         it += 1
-    return py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active
+    return py, pz, dx, dy, dz, w, L, seg, rng, outcome, active
 
 
 def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta: float, beta: float,
@@ -232,62 +230,76 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
     w = dr.full(Float, 1.0, count)
     L = dr.zeros(Float, count)
     seg = dr.zeros(UInt32, count)
-    n_int = dr.zeros(UInt32, count)
     code_trunc = lay.n_lobes + LOSS_CAUSES.index("truncation")
     outcome = dr.full(UInt32, code_trunc, count)
     active = dr.full(mod.Bool, True, count)
 
-    out = Paths(dr.full(UInt32, code_trunc, count), dr.zeros(Float, count), dr.zeros(Float, count),
-                dr.zeros(Float, count), dr.zeros(Float, count), dr.zeros(Float, count))
+    out = Paths(dr.full(UInt32, lay.n_bins + LOSS_CAUSES.index("truncation"), count),
+                dr.zeros(Float, count), dr.zeros(Float, count))
     ray = idx
     max_iter = FIRST_PASS
     done = 0
     while True:
-        py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active = _interact_loop(
-            mod, prm, lay, max_iter, mu_analog, py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active)
+        n = dr.width(ray)
+        py, pz, dx, dy, dz, w, L, seg, rng, outcome, active = _interact_loop(
+            mod, prm, lay, max_iter, mu_analog, py, pz, dx, dy, dz, w, L, seg, rng, outcome, active)
         done += max_iter
         truncate = done >= MAX_INTERACTIONS
         # a path still alive at the cap is tallied as truncation loss with its current weight
-        finished = dr.full(mod.Bool, True, dr.width(ray)) if truncate else ~active
-        for dst, src in zip(out, (outcome, w, L, dx, dy, dz)):
+        finished = dr.full(mod.Bool, True, n) if truncate else ~active
+        slot = tally_slot(mod, lay, outcome, dx, dy, dz)
+        for dst, src in zip(out, (slot, w, L)):
             dr.scatter(dst, src, ray, finished)
-        dr.eval(*out, py, pz, dx, dy, dz, w, L, seg, n_int, rng, outcome, active)
         if truncate:
+            dr.eval(*out)
             break
-        alive = dr.compress(active)
-        if dr.width(alive) == 0:
+        # stream compaction inside the same kernel: each surviving path takes the next free index.
+        # The survivors' order depends on thread timing, but every path carries its own ray number
+        # and random state, and the tally is order-independent, so results stay deterministic.
+        counter = dr.zeros(UInt32, 1)
+        keep = dr.scatter_inc(counter, UInt32(0), active)
+        state = [py, pz, dx, dy, dz, w, L]
+        ustate = [seg, ray, rng.state, rng.inc]
+        dst_f = [dr.empty(Float, n) for _ in state]
+        dst_u = [dr.empty(UInt32, n), dr.empty(UInt32, n), dr.empty(UInt64, n), dr.empty(UInt64, n)]
+        for dst, src in zip(dst_f + dst_u, state + ustate):
+            dr.scatter(dst, src, keep, active)
+        dr.eval(*out, *dst_f, *dst_u, counter)
+        n_alive = int(counter[0])
+        if n_alive == 0:
             break
-        py, pz, dx, dy, dz, w, L = (dr.gather(Float, v, alive) for v in (py, pz, dx, dy, dz, w, L))
-        seg, n_int, outcome, ray = (dr.gather(UInt32, v, alive) for v in (seg, n_int, outcome, ray))
-        rng = dr.gather(mod.PCG32, rng, alive)
-        active = dr.full(mod.Bool, True, dr.width(alive))
+        first = dr.arange(UInt32, n_alive)
+        py, pz, dx, dy, dz, w, L = (dr.gather(Float, v, first) for v in dst_f)
+        seg, ray = (dr.gather(UInt32, v, first) for v in dst_u[:2])
+        rng = mod.PCG32()
+        rng.state, rng.inc = (dr.gather(UInt64, v, first) for v in dst_u[2:])
+        outcome = dr.full(UInt32, code_trunc, n_alive)
+        active = dr.full(mod.Bool, True, n_alive)
         max_iter = LATER_PASS
     return out
 
 
 class Paths(tuple):
-    """Per-path results of a batch: outcome (lobe 0..n_lobes-1, or n_lobes + loss cause index),
-    weight w, internal length L and the exit direction (dx, dy, dz) of escaped paths."""
+    """Per-path results of a batch in ray order: the tally slot (histogram bin, or loss slot),
+    the weight w and the internal length L."""
 
     __slots__ = ()
 
-    def __new__(cls, outcome, w, L, dx, dy, dz):
-        return super().__new__(cls, (outcome, w, L, dx, dy, dz))
+    def __new__(cls, slot, w, L):
+        return super().__new__(cls, (slot, w, L))
 
-    outcome = property(lambda s: s[0])
+    slot = property(lambda s: s[0])
     w = property(lambda s: s[1])
     L = property(lambda s: s[2])
-    direction = property(lambda s: (s[3], s[4], s[5]))
 
 
-def tally_slot(mod, lay: Layout, paths: Paths):
+def tally_slot(mod, lay: Layout, outcome, dx, dy, dz):
     """Histogram bin (lobe-major, then theta_o, then phi) of escaped paths; loss slot otherwise."""
     UInt32 = mod.UInt32
-    dx, dy, dz = paths.direction
     theta_o = dr.asin(dr.clip(dx, -1.0, 1.0))
     phi = dr.atan2(dz, dy)
     i_t = UInt32(dr.clip(dr.floor((theta_o * dr.inv_pi + 0.5) * lay.n_theta), 0, lay.n_theta - 1))
     i_p = UInt32(dr.clip(dr.floor((phi * dr.inv_two_pi + 0.5) * lay.n_phi), 0, lay.n_phi - 1))
-    oc = paths.outcome
-    escaped = oc < lay.n_lobes
-    return dr.select(escaped, (oc * lay.n_theta + i_t) * lay.n_phi + i_p, UInt32(lay.n_bins) + (oc - lay.n_lobes))
+    escaped = outcome < lay.n_lobes
+    return dr.select(escaped, (outcome * lay.n_theta + i_t) * lay.n_phi + i_p,
+                     UInt32(lay.n_bins) + (outcome - lay.n_lobes))

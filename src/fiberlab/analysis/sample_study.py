@@ -1,0 +1,97 @@
+"""The paper's Fig. 6 and its convergence claim ("2 iterations on average, at most 8").
+
+``fiberlab sample-study`` renders, per θ_i, the evaluated model and the distributions sampled after
+1, 2, 3, 4, 5 and 10 fixed-point iterations (splatted with the paper's weights A(p,h)/P(p|h), as the
+paper's figures are), and tabulates the mean and maximum number of iterations until θ_r changes by
+less than a tolerance, over the paper's β grid.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..fiber import Fiber
+from ..frame import angles
+from ..grid import LatLong
+
+PAPER_BETAS = (0.0025, 0.005, 0.01, 0.02, 0.03, 0.04, 0.06, 0.08, 0.15, 0.3)
+PAPER_THETAS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.55)
+FIG6_THETAS = (0.0, 0.5, 1.0, 1.2)
+FIG6_ITERATIONS = (1, 2, 3, 4, 5, 10)
+
+
+def _incident(model, theta_i, n):
+    F = model.Float
+    return (F(np.full(n, math.sin(theta_i))), F(np.full(n, math.cos(theta_i))), F(np.zeros(n)))
+
+
+def _uniforms(model, n, seed):
+    rng = np.random.default_rng(seed)
+    return [model.Float(rng.random(n, dtype=np.float32)) for _ in range(6)]
+
+
+def splat(model, theta_i, iterations, n, res=(200, 100), seed=0, weights="paper") -> np.ndarray:
+    """Monte Carlo estimate of S on the lat-long grid from ``n`` samples."""
+    from ..sampling.fixed_point import sample
+
+    g = LatLong(*res)
+    wo, w, _ = sample(model, _incident(model, theta_i, n), _uniforms(model, n, seed), iterations=iterations,
+                      weights=weights)
+    to, po = angles(*wo)
+    H, _, _ = np.histogram2d(np.asarray(to), np.asarray(po), bins=[g.theta_edges, g.phi_edges],
+                             weights=np.asarray(w[0], dtype=np.float64))
+    return H / (n * g.solid_angle[:, None])
+
+
+def convergence(model_factory, betas=PAPER_BETAS, thetas=PAPER_THETAS, n=10_000, cap=32, tol=1e-4, seed=0):
+    """{(β, θ_i): (mean, max) iterations until |Δθ_r| < tol} (cap: counted as cap when not reached)."""
+    from ..sampling.fixed_point import sample
+
+    out = {}
+    for beta in betas:
+        model = model_factory(beta)
+        for theta_i in thetas:
+            _, _, _, info = sample(model, _incident(model, theta_i, n), _uniforms(model, n, seed),
+                                   iterations=cap, tolerance=tol, return_info=True)
+            c = np.asarray(info["converged_at"])
+            out[(beta, theta_i)] = (float(c.mean()), int(c.max()))
+    return out
+
+
+def figure6(path, beta=0.04, n=100_000, eta=1.55, seed=0, res=(200, 100)):
+    import matplotlib.pyplot as plt
+
+    from .. import models
+    from .figures import draw_latlong
+
+    model = models.get("nonsep", Fiber(eta=eta, beta=beta, alpha=0.0), max_order=5)
+    cols = ["eval"] + [f"{k} it." for k in FIG6_ITERATIONS]
+    fig, axes = plt.subplots(len(FIG6_THETAS), len(cols), figsize=(1.9 * len(cols), 1.2 * len(FIG6_THETAS) + 0.6),
+                             squeeze=False, constrained_layout=True)
+    for r, theta_i in enumerate(FIG6_THETAS):
+        ev = model.image(theta_i, resolution=res, supersample=2)["S"].isel(mu_a=0).sum("lobe").values
+        vmax = float(np.nanmax(ev))
+        imgs = [ev] + [splat(model, theta_i, k, n, res, seed) for k in FIG6_ITERATIONS]
+        for c, (name, img) in enumerate(zip(cols, imgs)):
+            draw_latlong(axes[r, c], img, vmax, 0.5, f"θi={theta_i:g}: {name}" if c == 0 else name)
+            axes[r, c].tick_params(labelsize=5)
+    fig.suptitle(f"nonsep sampled vs evaluated (β={beta:g}, α=0, η={eta:g}, {n:.0e} samples; colour S^0.5)",
+                 fontsize=9)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def format_convergence(table) -> str:
+    betas = sorted({b for b, _ in table})
+    thetas = sorted({t for _, t in table})
+    lines = ["iterations to converge (|Δθr| < 1e-4): mean / max", "β \\ θi   " + " ".join(f"{t:>9g}" for t in thetas)]
+    for b in betas:
+        lines.append(f"{b:<8g} " + " ".join(f"{table[(b, t)][0]:5.2f}/{table[(b, t)][1]:<3d}" for t in thetas))
+    means = [v[0] for v in table.values()]
+    lines.append(f"overall mean {np.mean(means):.2f}, max {max(v[1] for v in table.values())}")
+    return "\n".join(lines)
