@@ -151,7 +151,7 @@ def test_automatic_max_order_bounds_the_residual():
     for mu_a in (0.0, 0.25):
         m = DEon2011(fl.Fiber(eta=ETA, beta=0.1, mu_a=mu_a))
         P = m.max_order
-        assert m.describe() == {"n_nodes": 70, "max_order": P}
+        assert m.describe() == {"n_nodes": 70, "max_order": P, "azimuthal": "table"}
         td = Float64(np.linspace(0, RESIDUAL_THETA_D_MAX, 36))
         # total scattered power >= R's share, which is >= F at normal incidence ~ 0.047
         res = np.asarray(residual_energy(P + 1, td, ETA, mu_a), dtype=np.float64)

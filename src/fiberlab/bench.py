@@ -43,7 +43,128 @@ def bench_simulate(rays: int, out, repeats: int = 3) -> dict:
     return {"fiberlab_paths_per_s": r_fl, "mitsuba_paths_per_s": r_mi, "paper_grid_minutes": grid_s / 60}
 
 
-BENCHES = {"simulate": bench_simulate}
+#: the material of ``bench eval``: Mitsuba's / pbrt's default hair (beta_m = beta_n = 0.3, 2 deg scale
+#: tilt, eta 1.55, eumelanin 1.3 -> sigma_a = 1.3 (0.419, 0.697, 1.37) per unit radius), the same
+#: numbers for fiberlab (beta = 0.3 Beckmann; chiang2016 with beta_m = beta_n = 0.3 exactly)
+EVAL_MATERIAL = dict(eta=1.55, beta=0.3, alpha_deg=2.0, sigma_a=(0.5447, 0.9061, 1.781))
+EVAL_SLOW_PAIRS = 1 << 18      # pairs timed for the h-quadrature paths (~0.1-0.2 M evals/s)
+
+
+def _print(out, line: str) -> None:
+    """One line, unwrapped when ``out`` is a rich Console."""
+    try:
+        out.print(line, soft_wrap=True)
+    except TypeError:
+        out.print(line)
+
+
+def _eval_directions(n: int, seed: int):
+    """n random pairs (wi, wo) of unit vectors, float32, in fiberlab's fiber frame (axis +x); wi has
+    z >= 0 (Mitsuba's hair wants si.wi in the front hemisphere of its local frame, whose z is ours)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    w = rng.normal(size=(2, 3, n))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    w[0, 2] = np.abs(w[0, 2])
+    return w[0].astype(np.float32), w[1].astype(np.float32)
+
+
+def bench_eval(rays: int, out, repeats: int = 3) -> dict:
+    """model.eval (float32, LLVM) of nonsep, deon2011, chiang2016 vs Mitsuba 3's ``hair`` BSDF eval.
+
+    Both sides evaluate the same random direction pairs (>= 2^20; 2^18 for the h-quadrature paths),
+    3 channels. Each fiberlab timing alternates with a Mitsuba timing (best of ``repeats`` each, after
+    a warm-up that also compiles the kernels and builds nonsep's / deon2011's azimuthal table), and
+    every launch is followed by dr.sync_thread() (Dr.Jit launches are asynchronous)."""
+    import numpy as np
+
+    from . import backend as _backend  # noqa: F401  (libLLVM selection before drjit loads)
+    import drjit as dr
+    import mitsuba as mi
+
+    from . import models
+    from .fiber import Fiber, deg
+
+    m = EVAL_MATERIAL
+    fib = Fiber(eta=m["eta"], beta=m["beta"], alpha=deg(m["alpha_deg"]), mu_a=m["sigma_a"])
+    n = int(min(max(rays, 1 << 20), 1 << 22))
+    wi_np, wo_np = _eval_directions(n, seed=2023)
+    previous = mi.variant()
+    mi.set_variant("llvm_ad_rgb")
+    try:
+        def hair_bsdf(sigma_a):
+            return mi.load_dict({"type": "hair", "longitudinal_roughness": m["beta"],
+                                 "azimuthal_roughness": m["beta"], "scale_tilt": m["alpha_deg"],
+                                 "int_ior": m["eta"], "ext_ior": 1.0,
+                                 "sigma_a": {"type": "rgb", "value": list(sigma_a)}})
+
+        hair = hair_bsdf(m["sigma_a"])
+        ctx = mi.BSDFContext()
+
+        def mitsuba_inputs(k):
+            # Mitsuba's hair frame: tangent = local y, normal = local z; fiberlab (x, y, z) = Mitsuba (y, x, z)
+            si = mi.SurfaceInteraction3f()
+            si.wi = mi.Vector3f(np.stack([wi_np[1, :k], wi_np[0, :k], wi_np[2, :k]]))
+            return si, mi.Vector3f(np.stack([wo_np[1, :k], wo_np[0, :k], wo_np[2, :k]]))
+
+        mits = {k: mitsuba_inputs(k) for k in (n, EVAL_SLOW_PAIRS)}
+        Array3f = dr.llvm.Array3f
+        ours = {k: (Array3f(wi_np[:, :k]), Array3f(wo_np[:, :k])) for k in (n, EVAL_SLOW_PAIRS)}
+
+        def run_hair(k, bsdf):
+            si, wo = mits[k]
+            dr.eval(bsdf.eval(ctx, si, wo))
+            dr.sync_thread()
+
+        def run_model(model, k):
+            wi, wo = ours[k]
+            dr.eval(model.eval(wi, wo))
+            dr.sync_thread()
+
+        def measure(model, k, bsdf):
+            """(fiberlab evals/s, mitsuba evals/s), timed alternately, best of ``repeats``."""
+            run_model(model, k)                       # warm-up: kernels, table
+            run_hair(k, bsdf)
+            t_fl = t_mi = float("inf")
+            for _ in range(repeats):
+                t_fl = min(t_fl, _best_of(lambda: run_model(model, k), 1))
+                t_mi = min(t_mi, _best_of(lambda: run_hair(k, bsdf), 1))
+            return k / t_fl, k / t_mi
+
+        lossless = Fiber(eta=m["eta"], beta=m["beta"], alpha=deg(m["alpha_deg"]), mu_a=(0.0, 0.0, 0.0))
+        cases = [
+            ("nonsep (table)", models.get("nonsep", fib), n, hair, ""),
+            ("nonsep (quadrature)", models.get("nonsep", fib, azimuthal="quadrature"), EVAL_SLOW_PAIRS, hair, ""),
+            ("deon2011 (table)", models.get("deon2011", fib), n, hair, ""),
+            ("deon2011 (quadrature)", models.get("deon2011", fib, azimuthal="quadrature"), EVAL_SLOW_PAIRS, hair, ""),
+            ("chiang2016", models.get("chiang2016", fib, beta_m=m["beta"], beta_n=m["beta"]), EVAL_SLOW_PAIRS,
+             hair, ""),
+            # no absorption: d'Eon's explicit orders run to P = 28 (Mitsuba: closed-form tail from p = 3)
+            ("nonsep (table, sigma_a = 0)", models.get("nonsep", lossless), n, hair_bsdf((0.0, 0.0, 0.0)),
+             " (sigma_a = 0)"),
+        ]
+        results = {}
+        for label, model, k, bsdf, peer in cases:
+            t0 = time.perf_counter()
+            table = getattr(model, "table", None) if getattr(model, "azimuthal", None) == "table" else None
+            note = ""
+            if table is not None:
+                note = (f", table {table.cells / 1e6:.2f} M values {table.interpolation} built in "
+                        f"{table.build_seconds:.2f} s")
+            r_fl, r_mi = measure(model, k, bsdf)
+            results[label] = {"fiberlab_evals_per_s": r_fl, "mitsuba_evals_per_s": r_mi, "pairs": k,
+                              "seconds": time.perf_counter() - t0}
+            _print(out, f"eval  {label} (P={getattr(model, 'max_order', '-')}, {k} pairs{note}): "
+                        f"{r_fl / 1e6:.3f} M evals/s   mitsuba hair{peer}: {r_mi / 1e6:.2f} M evals/s   "
+                        f"ratio {r_fl / r_mi:.3f}")
+    finally:
+        if previous is not None and previous != "llvm_ad_rgb":
+            mi.set_variant(previous)
+    return results
+
+
+BENCHES = {"simulate": bench_simulate, "eval": bench_eval}
 
 
 def run(what: str, rays: int, out) -> None:

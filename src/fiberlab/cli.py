@@ -74,8 +74,7 @@ def simulate(
     png: Optional[Path] = typer.Option(None, help="also write the lat-long picture here"),
 ):
     """Ground-truth Monte Carlo simulation of a rough dielectric fiber (the paper's §2.1)."""
-    from . import io, simulator
-    from .analysis.figures import show as show_png
+    from . import simulator
 
     fib = fiber_from(eta, beta, alpha_deg, mu_a)
     n = parse_count(rays, "--rays")
@@ -84,11 +83,20 @@ def simulate(
         task = bar.add_task("simulate", total=n)
         ds = simulator.simulate(fib, theta_i, rays=n, seed=seed, resolution=res, backend=backend,
                                 progress=lambda done, total: bar.update(task, completed=done))
-    io.save(ds, output)
     e = ds["energy"].isel(mu_a=0)
-    console.print(f"wrote {output}  ({ds.attrs['seconds']:.2f} s, {n / max(ds.attrs['seconds'], 1e-9) / 1e6:.1f} M paths/s)")
+    console.print(f"{ds.attrs['seconds']:.2f} s, {n / max(ds.attrs['seconds'], 1e-9) / 1e6:.1f} M paths/s")
     console.print("energy (μa=%g): " % float(ds.mu_a[0]) + "  ".join(f"{l}={float(e.sel(lobe=l)):.4f}" for l in ds.lobe.values)
                   + f"  loss={float(ds['loss'].isel(mu_a=0)):.4f}")
+    write_dataset(ds, output, png)
+
+
+def write_dataset(ds, output: Path, png: Optional[Path]) -> None:
+    """Save ``ds`` and, if asked, its lat-long picture."""
+    from . import io
+    from .analysis.figures import show as show_png
+
+    io.save(ds, output)
+    console.print(f"wrote {output}")
     if png:
         show_png(ds, png)
         console.print(f"wrote {png}")
@@ -119,16 +127,10 @@ def model(
     output: Path = typer.Option(..., "-o", "--output"), png: Optional[Path] = typer.Option(None),
 ):
     """Evaluate an analytic model on the simulator's lat-long grid."""
-    from . import io, models
-    from .analysis.figures import show as show_png
+    from . import models
 
     m = models.get(name, fiber_from(eta, beta, alpha_deg, mu_a))
-    ds = m.image(theta_i, resolution=parse_resolution(resolution))
-    io.save(ds, output)
-    console.print(f"wrote {output}")
-    if png:
-        show_png(ds, png)
-        console.print(f"wrote {png}")
+    write_dataset(m.image(theta_i, resolution=parse_resolution(resolution)), output, png)
 
 
 @app.command()

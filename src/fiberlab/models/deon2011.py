@@ -31,11 +31,14 @@ alpha = scale tilt, eta, mu_a per unit radius):
   ``max_order=None`` picks the smallest P in [4, 64] for which that remainder is <= 1e-4 of the
   scattered power for |theta_d| <= 1.4 rad, for the least absorbing channel; closer to grazing the
   remainder grows (at most ~1/(e (P + 1)) of the power, all of it near theta_d = pi/2).
-* ``azimuthal``: "table" (default) reads every N_p (p = 1..P) and the remainder's energy from an
-  :class:`~fiberlab.lobes.azimuthal_table.AzimuthalTable` built once per material from the same
-  quadrature (float64; bilinear in phi, cubic in cos theta_d, <= 0.5 % relative L1 per theta_d,
-  see that module) and evaluates all lobes in one kernel; "quadrature" runs the n_nodes-point
-  h-quadrature at every evaluation (the reference the table is validated against).
+* ``azimuthal``: "table" (default) reads N_p (p = 1..P) and the remainder's energy from the
+  material's :class:`~fiberlab.lobes.azimuthal_table.AzimuthalTable`, built once from the same
+  quadrature (float64; linear in phi, linear or cubic in cos theta_d; <= 0.5 % relative L1 per
+  theta_d, measured <= 0.31 %), and evaluates all lobes in one kernel, with a float32 M
+  (:func:`fast_longitudinal`, within 1e-6 of the reference M) in float32. Orders the table cannot
+  hold at full resolution (small beta: ``table.quadrature_orders``) are still integrated over h
+  per call. "quadrature" runs the n_nodes-point h-quadrature for every order at every call (the
+  reference; the behaviour before the table).
 """
 from __future__ import annotations
 
@@ -50,7 +53,7 @@ from ..grid import LOBES
 from ..lobes.azimuthal import (attenuation_residual, azimuthal_scattering_sum, residual_energy,
                                smooth_reflection_azimuth)
 from ..lobes.azimuthal_table import get_table
-from ..lobes.longitudinal import longitudinal_scattering
+from ..lobes.longitudinal import _fold_cone, longitudinal_scattering
 from ..special import gauss_legendre
 from .base import FiberModel
 
@@ -65,6 +68,58 @@ RESIDUAL_TOLERANCE = 1e-4
 RESIDUAL_THETA_D_MAX = 1.4
 #: range of the automatic max_order
 AUTO_ORDER_RANGE = (4, 64)
+
+
+# --- float32 longitudinal function for the table path ----------------------------------------------
+# lobes.longitudinal.longitudinal_scattering sums 31-term series for ln i0e (float64 accuracy) and
+# evaluates both of its branches for every lane; in float32 that is most of the cost of a lobe. The
+# same two expansions (power series A&S 9.6.10, Hankel A&S 9.7.1), truncated for float32 and switched
+# at x = 8, give the same M to ~1e-6 relative (measured against the float64 M, the float32 of both
+# is ~4e-6), at about half the cost. Used only by azimuthal="table" in float32.
+_F32_SWITCH = 8.0
+_F32_SERIES = [(_F32_SWITCH ** 2 / 4.0) ** k / math.factorial(k) ** 2 for k in range(16)]   # in (x/8)^2
+_F32_HANKEL = [1.0]
+for _k in range(1, 11):
+    _F32_HANKEL.append(_F32_HANKEL[-1] * (2 * _k - 1) ** 2 / (8.0 * _k))
+del _k
+
+
+def _horner(y, coeffs):
+    acc = coeffs[-1]
+    for c in reversed(coeffs[:-1]):
+        acc = dr.fma(acc, y, c)
+    return acc
+
+
+def _log_i0e_f32(x):
+    """ln(e^-|x| I0(x)) to ~1e-8 absolute for float32: series below 8 (16 terms, error < 2e-9
+    relative at 8), Hankel expansion above (11 terms, < 2e-8); one log for both branches."""
+    ax = dr.abs(x)
+    big = ax >= _F32_SWITCH
+    xs = dr.select(big, _F32_SWITCH, ax)
+    xb = dr.select(big, ax, _F32_SWITCH)
+    series = _horner(xs * xs * (1.0 / (_F32_SWITCH * _F32_SWITCH)), _F32_SERIES)   # I0(xs)
+    hankel = _horner(1.0 / xb, _F32_HANKEL) * dr.rsqrt(dr.two_pi * xb)             # e^-xb I0(xb)
+    return dr.log(dr.select(big, hankel, series)) - dr.select(big, 0.0, xs)
+
+
+def fast_longitudinal(v, theta_cone, theta_o):
+    """M(v, theta_cone, theta_o) of :func:`~fiberlab.lobes.longitudinal.longitudinal_scattering`
+    (same log form, same cone folding and clamps) with the float32 ln i0e above. ``v`` a Python
+    float (the d'Eon widths: constants folded in Python) or an array (v <= MAX_VARIANCE = 10 keeps
+    1 - e^{-2/v} >= 0.18, so its plain float32 log is accurate)."""
+    if isinstance(v, (int, float)):
+        v = max(float(v), 1e-30)
+        inv_v = 1.0 / v
+        const = -math.log(v) - math.log(-math.expm1(-2.0 * inv_v))
+    else:
+        v = dr.maximum(v, 1e-30)
+        inv_v = 1.0 / v
+        const = -dr.log(v) - dr.log(dr.maximum(1.0 - dr.exp(-2.0 * inv_v), 1e-30))
+    tc = _fold_cone(theta_cone)
+    a = dr.maximum(dr.cos(tc) * dr.cos(theta_o), 0.0) * inv_v
+    s = dr.sin(0.5 * (theta_o - tc))
+    return dr.exp(const - 2.0 * s * s * inv_v + _log_i0e_f32(a))
 
 
 def lazy_eval(model, wi, wo) -> list:
@@ -118,6 +173,8 @@ class DEon2011(FiberModel):
         self.azimuthal = azimuthal
         self.backend = backend
         self._table = None
+        #: float32 table path: the float32 M (fast_longitudinal); the quadrature path keeps the reference M
+        self._fast_m = azimuthal == "table" and dtype == "float32"
         f = self.fiber
         if f.eta <= 1.0:
             raise FiberlabError(
@@ -206,6 +263,8 @@ class DEon2011(FiberModel):
     def _M(self, p, theta_i, theta_o):
         """M_p(v_p, theta_cone_p = -(theta_i - s_p alpha), theta_o) (paper eq. 5)."""
         cone = -(theta_i - cone_shift(p) * self.fiber.alpha)
+        if self._fast_m:
+            return fast_longitudinal(self.variance(p), cone, theta_o)
         return longitudinal_scattering(self.variance(p), cone, theta_o)
 
     def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
@@ -226,16 +285,25 @@ class DEon2011(FiberModel):
         return self._quadrature_lobes(theta_i, theta_o, phi)
 
     def _table_lobes(self, theta_i, theta_o, phi, which) -> dict[str, list]:
-        """The lobes in ``which`` with every N_p read from :attr:`table` (no dr.eval: one kernel)."""
+        """The lobes in ``which``, every N_p read from :attr:`table` (no dr.eval: one kernel), except
+        the orders the table leaves to the quadrature (small beta: ``table.quadrature_orders``)."""
         f = self.fiber
-        n = len(f.mu_a)
+        mus = list(f.mu_a)
+        n = len(mus)
         P = self.max_order
+        table = self.table
         theta_d = 0.5 * (theta_o - theta_i)
         cos_d = dr.cos(theta_d)
         orders = [p for name, p in (("TT", 1), ("TRT", 2), ("TRRT", 3)) if name in which]
         if "rest" in which:
             orders += list(range(4, P + 1))
-        N = self.table.orders_at(orders, phi, cos_d) if orders else {}
+        N = table.orders_at([p for p in orders if p in table.grids], phi, cos_d)
+
+        def quadrature(ps, ms):               # sum_p M_p N_p by the h-quadrature (orders not tabulated)
+            dr.eval(ms)
+            terms = [(p, azimuthal_variance(p, f.beta), m) for p, m in zip(ps, ms)]
+            return azimuthal_scattering_sum(terms, phi, theta_d, f.eta, mus, self.n_nodes)
+
         out = {}
         if "R" in which:
             s_r = self._M(0, theta_i, theta_o) * smooth_reflection_azimuth(phi, theta_d, f.eta)
@@ -243,14 +311,18 @@ class DEon2011(FiberModel):
         for p, name in ((1, "TT"), (2, "TRT"), (3, "TRRT")):
             if name in which:
                 m = self._M(p, theta_i, theta_o)
-                out[name] = [m * v for v in N[p]]
+                out[name] = [m * v for v in N[p]] if p in N else quadrature([p], [m])
         if "rest" in which:
             acc = [0.0] * n
+            slow = [p for p in range(4, P + 1) if p not in N]
             for p in range(4, P + 1):
-                m = self._M(p, theta_i, theta_o)
-                acc = [dr.fma(m, v, a) for v, a in zip(N[p], acc)]
+                if p in N:
+                    m = self._M(p, theta_i, theta_o)
+                    acc = [dr.fma(m, v, a) for v, a in zip(N[p], acc)]
+            if slow:
+                acc = [a + q for a, q in zip(acc, quadrature(slow, [self._M(p, theta_i, theta_o) for p in slow]))]
             m_tail = self._M(P + 1, theta_i, theta_o) * dr.inv_two_pi
-            out["rest"] = [dr.fma(m_tail, t, a) for t, a in zip(self.table.tail_at(cos_d), acc)]
+            out["rest"] = [dr.fma(m_tail, t, a) for t, a in zip(table.tail_at(cos_d), acc)]
         return out
 
     def _quadrature_lobes(self, theta_i, theta_o, phi) -> dict[str, list]:

@@ -23,24 +23,52 @@ Options: ``widths`` = "derived" (default; sqrt(v) = (beta/sqrt 2) |dx/dalpha| / 
 the exact derivative of the composed maps) or "printed" (the formulas as read in the paper; its TT
 width is garbled, see docs/nonseparable.md for the measurement that picked the default);
 ``n_nodes`` (Gauss-Legendre nodes, 70 as in the paper); ``max_order`` (for the d'Eon tail);
-``azimuthal`` = "table" (default: every N_p from the d'Eon tail's AzimuthalTable, all lobes in one
-kernel; S_TT = M_TT(phi, theta_o) N_TT(phi, theta_d) still factors because M_TT does not depend on
-h) or "quadrature" (the h-quadrature at every evaluation, the reference).
+``azimuthal`` = "table" (default: N_TT and N_TRT from the d'Eon tail's AzimuthalTable -- S_TT =
+M_TT(phi, theta_o) N_TT(phi, theta_d) still factors because M_TT does not depend on h -- all lobes
+in one kernel, and TT's h(phi) by 1 (float32) or 2 (float64) Newton steps from a tabulated guess
+instead of the 12-step safeguarded solve: same h to 3e-6 / 1e-12) or "quadrature" (the
+h-quadrature at every evaluation and the 12-step solve: the reference).
 """
 from __future__ import annotations
 
-import drjit as dr
+import functools
+import math
 
+import drjit as dr
+import numpy as np
+
+from .. import backend as _backend
 from ..errors import FiberlabError
+from ..frame import eta_perp
 from ..grid import LOBES
 from ..lobes.azimuthal import azimuthal_scattering_sum, smooth_reflection_azimuth
-from .deon2011 import azimuthal_variance
 from ..lobes.longitudinal import longitudinal_scattering
-from ..lobes.nusselt import lobe_geometry
+from ..lobes.nusselt import _phi_tt_gamma, cone_angle, h_from_phi_tt, lobe_geometry, variance_derived
 from .base import FiberModel
+from .deon2011 import azimuthal_variance, fast_longitudinal
 from .deon2011 import DEon2011, lazy_eval
 
-__all__ = ["NonSeparable", "WIDTHS", "V_MIN"]
+__all__ = ["NonSeparable", "WIDTHS", "V_MIN", "TT_NEWTON_STEPS"]
+
+#: Newton steps of the table path's TT inversion h(phi) (float32, float64), started from a tabulated
+#: guess (bilinear error ~1e-4 in gamma_i; Newton squares it)
+TT_NEWTON_STEPS = (1, 2)
+#: the guess table: gamma_i = asin h of TT over (phi in [0, 2 pi], cos theta_d in [0, 1])
+_TT_GUESS_SHAPE = (1025, 65)
+
+
+@functools.lru_cache(maxsize=16)
+def _tt_guess_table(eta: float, backend: str):
+    """gamma_i(target, cos theta_d) of h_from_phi_tt (float64, 12-step safeguarded Newton) on a
+    (_TT_GUESS_SHAPE) grid, as a numpy array; the start of the table path's short Newton solve."""
+    F64 = _backend.arrays(backend).Float64
+    n_phi, n_cos = _TT_GUESS_SHAPE
+    t = np.linspace(0.0, 2.0 * math.pi, n_phi)
+    t[-1] = np.nextafter(2.0 * math.pi, 0.0)
+    c = np.linspace(0.0, 1.0, n_cos)
+    C, T = np.meshgrid(c, t, indexing="ij")
+    h = np.asarray(h_from_phi_tt(F64(T.ravel()), F64(np.arccos(C.ravel())), eta), dtype=np.float64)
+    return np.arcsin(np.clip(h, -1.0, 1.0))
 
 WIDTHS = ("derived", "printed")
 #: floor on a lobe variance: at h = +-1 both width variants give v = 0 exactly (a delta in theta_o);
@@ -66,6 +94,7 @@ class NonSeparable(FiberModel):
         self.n_nodes = self.tail.n_nodes
         self.max_order = self.tail.max_order
         self.azimuthal = self.tail.azimuthal
+        self._tt_guess_arrays = {}
 
     def describe(self) -> dict:
         return {"widths": self.widths, "n_nodes": self.n_nodes, "max_order": self.max_order,
@@ -86,13 +115,66 @@ class NonSeparable(FiberModel):
         # paper's theta_d.
         if self.widths == "derived":
             theta_o = -theta_i
+            if p == 1 and self.azimuthal == "table" and dr.is_jit_v(theta_i) and dr.is_jit_v(phi):
+                return self._tt_geometry_fast(theta_i, phi)
         cone, v = lobe_geometry(p, theta_i, theta_o, phi, eta=f.eta, alpha=f.alpha, beta=f.beta,
                                 widths=self.widths, width_alpha=0.0 if p == 0 else None)
+        return cone, dr.maximum(v, V_MIN)
+
+    def _tt_guess(self, Float):
+        key = (Float, self.fiber.eta)
+        g = self._tt_guess_arrays.get(key)
+        if g is None:
+            g = Float(_tt_guess_table(float(self.fiber.eta), self.tail.backend).ravel())
+            dr.eval(g)
+            self._tt_guess_arrays[key] = g
+        return g
+
+    def _h_tt(self, phi, theta_d):
+        """h_from_phi_tt(phi, theta_d, eta), solved by TT_NEWTON_STEPS Newton steps in gamma_i from
+        a bilinear guess in a table of the exact solve, which converges quadratically from there
+        (measured: |dh| <= 3e-6 in float32, the 12-step solve's own rounding; <= 1e-9 in float64).
+        Same edge rule as h_from_phi_tt."""
+        Float = type(phi)
+        UInt = dr.uint32_array_t(Float)
+        eta = self.fiber.eta
+        ep = eta_perp(eta, theta_d)
+        target = phi - (2.0 * math.pi) * dr.floor(phi * (0.5 / math.pi))            # in [0, 2 pi)
+        edge = 2.0 * dr.asin(dr.clip(1.0 / ep, -1.0, 1.0))
+        n_phi, n_cos = _TT_GUESS_SHAPE
+        u = target * ((n_phi - 1) / (2.0 * math.pi))
+        j = dr.clip(dr.floor(u), 0.0, n_phi - 2.0)
+        fu = u - j
+        w = dr.clip(dr.abs(dr.cos(theta_d)), 0.0, 1.0) * (n_cos - 1.0)
+        k = dr.clip(dr.floor(w), 0.0, n_cos - 2.0)
+        fk = w - k
+        idx = UInt(k) * n_phi + UInt(j)
+        table = self._tt_guess(Float)
+        g00, g01 = dr.gather(Float, table, idx), dr.gather(Float, table, idx + 1)
+        g10, g11 = dr.gather(Float, table, idx + n_phi), dr.gather(Float, table, idx + (n_phi + 1))
+        gamma = dr.lerp(dr.lerp(g00, g01, fu), dr.lerp(g10, g11, fu), fk)
+        single = dr.type_v(Float) == dr.VarType.Float32
+        for _ in range(TT_NEWTON_STEPS[0 if single else 1]):
+            f, df = _phi_tt_gamma(gamma, ep)
+            gamma = dr.clip(gamma - (f - target) / df, -0.5 * math.pi, 0.5 * math.pi)
+        h = dr.sin(gamma)
+        h = dr.select(target <= edge, 1.0, h)
+        return dr.select(target >= 2.0 * math.pi - edge, -1.0, h)
+
+    def _tt_geometry_fast(self, theta_i, phi):
+        """geometry(1, ...) of the derived widths (lobe_geometry at theta_d = -theta_i, width at
+        theta_i and the actual tilt) with the faster h(phi) of :meth:`_h_tt`."""
+        f = self.fiber
+        h = self._h_tt(phi, -theta_i)
+        cone = cone_angle(1, theta_i, h, f.alpha, f.eta)
+        v = variance_derived(1, theta_i, h, f.alpha, f.eta, f.beta)
         return cone, dr.maximum(v, V_MIN)
 
     def longitudinal(self, p: int, theta_i, theta_o, phi):
         """M_p(v_p(phi), theta_cone,p(phi), theta_o), the non-separable longitudinal function."""
         cone, v = self.geometry(p, theta_i, theta_o, phi)
+        if self.tail._fast_m:
+            return fast_longitudinal(v, cone, theta_o)
         return longitudinal_scattering(v, cone, theta_o)
 
     def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
@@ -115,13 +197,19 @@ class NonSeparable(FiberModel):
         f = self.fiber
         n = len(f.mu_a)
         theta_d = 0.5 * (theta_o - theta_i)
-        N = self.table.orders_at([1, 2], phi, dr.cos(theta_d))
+        table = self.table
+        N = table.orders_at([p for p in (1, 2) if p in table.grids], phi, dr.cos(theta_d))
         out = {}
         s_r = self.longitudinal(0, theta_i, theta_o, phi) * smooth_reflection_azimuth(phi, theta_d, f.eta)
         out["R"] = [s_r] * n
         for p, name in ((1, "TT"), (2, "TRT")):
             m = self.longitudinal(p, theta_i, theta_o, phi)
-            out[name] = [m * v for v in N[p]]
+            if p in N:
+                out[name] = [m * v for v in N[p]]
+            else:                                 # not tabulated (small beta): the h-quadrature
+                dr.eval(m)
+                out[name] = azimuthal_scattering_sum([(p, azimuthal_variance(p, f.beta), m)],
+                                                     phi, theta_d, f.eta, list(f.mu_a), self.n_nodes)
         out.update(self.tail._table_lobes(theta_i, theta_o, phi, ("TRRT", "rest")))
         return out
 

@@ -1,0 +1,383 @@
+"""Tabulated azimuthal functions N_p(phi; theta_d) for fast model evaluation (MATH.md §1.5).
+
+d'Eon 2011's N_p(phi) = 1/2 int A(p, h) D(phi - Phi(p, h); v_N) dh costs one Gauss-Legendre pass
+over h (70 nodes) per evaluation. For one material (eta, the v_N of each order, mu_a, the node
+count) N_p depends on phi and theta_d only, so it can be computed once on a grid and interpolated:
+the idea of Tungsten's ``PrecomputedAzimuthalLobe`` (64 x 64 over phi x cos theta_d, bilinear).
+The table values ARE the quadrature: :func:`~fiberlab.lobes.azimuthal.azimuthal_scattering_sum`
+(orders p >= 1) and :func:`~fiberlab.lobes.azimuthal.residual_energy` (the closed-form tail, a
+function of theta_d only) evaluated in float64 with the same n_nodes; there is no second formula.
+
+Layout and interpolation
+------------------------
+* Axes: x = |wrap(phi)| in [0, pi] (N_p(-phi) = N_p(phi): h is integrated over [-1, 1]) and a row
+  coordinate s in [0, 1] with cos theta_d = (s + s^2) / 2 (rows twice as dense toward grazing,
+  where the energy of the high orders sits). N_p depends on theta_d through cos and sin^2 only, so
+  theta_d and -theta_d share a row. Nodes at both ends of both axes.
+* phi: linear. On the uniform grid of the periodic, even N_p the integral of the interpolant is
+  the trapezoid rule of the node values, equal to the quadrature's int N_p dphi to
+  ~exp(-2 pi^2 / K_PHI^2): the energy of every row is kept.
+* theta_d: linear, or cubic (Catmull-Rom over 4 rows, one ghost row at each end by quadratic
+  extrapolation, clamped at 0) when the linear table would be large (beta <~ 0.15). The caustic of p >= 2 (width
+  sigma_p = sqrt(v_N)) moves across phi as theta_d changes, by ~1.3 (p - 1) rad per unit
+  cos theta_d: linear rows must keep that shift <= ~0.1 sigma_p per row, Catmull-Rom <= ~0.4 sigma_p
+  (3x fewer rows, twice the gathers). Both sets of weights sum to 1 (row energies interpolate).
+* float32 tables store each row as uint64 words holding the nodes (j, j + 1): one 64-bit gather per
+  phi pair (a lookup of 3 channels x 7 orders is ~40 % of an evaluation; 64-bit gathers cut it by
+  ~25 %).
+
+Resolution rule (:func:`grid_size`; sigma_p = sqrt(v_N): beta/sqrt 2 for TT, sqrt 2 beta above)
+----------------------------------------------------------------------------------------------------
+    n_phi = ceil(pi / (K_PHI sigma_p)) + 1                 dphi = 0.1 sigma_p
+    n_cos = ceil(K_COS (min(p, P_SAT) - 1) / sigma_p)       p >= 2, K_COS = 6.5 (cubic rows)
+    n_cos = max(N_COS_TT, ceil(K_COS_TT / sigma_TT))        TT (no caustic; the comb of the n_nodes
+                                                            Gaussians moves once beta is small)
+    linear variant: LINEAR_ROWS x the cubic rows, used when order P_SAT's linear grid has
+    <= LINEAR_MAX_CELLS cells (beta >~ 0.15).
+
+Orders above P_SAT = 5 get the rows of order 5 (each carries a few % of the rest lobe or less).
+Orders are tabulated from p = 1 upward while their full-resolution grids fit in MAX_CELLS cells per
+channel (build time ~0.5 s per million cells on 2 cores) and N_PHI_MAX / N_COS_MAX; the orders
+that do not fit (:attr:`AzimuthalTable.quadrature_orders`: only for small beta) are left to the
+models' h-quadrature, so a table never degrades the accuracy -- it only stops speeding things up.
+
+Accuracy metric (:func:`table_errors`; ``tests/test_azimuthal_table.py``)
+-------------------------------------------------------------------------
+Per channel and angle theta_d (test values in [0, 1.5], between the table rows), on a phi grid 4x
+finer than the table's:
+
+* ``l1``  = int |N_table - N_quad| dphi / int N_quad dphi (relative L1 of the row);
+* ``max`` = max |N_table - N_quad| / N_quad where N_quad >= 1 % of the row's maximum;
+
+for TT, TRT, TRRT and the rest lobe's sum over p = 4..P (what the rest lobe is made of). Target:
+l1 <= 0.5 % (measured <= 0.31 % for beta in {0.01, 0.04, 0.3}, eta in {1.55, 1.55/1.33},
+mu_a in {0, 0.5}); ``max`` is 0.3-6 % (a linear interpolant of a Gaussian tail at 1 % of the
+peak needs dphi <= 0.07 sigma for 0.5 %; not a target).
+
+Limits: with n_nodes = 70 the quadrature itself is a comb of 70 Gaussians once the node spacing
+in Phi exceeds ~1.5 sigma_p (TT below beta ~ 0.06, order p below beta ~ 0.02 p): 115 % L1 from
+the converged integral for TT at beta = 0.01, 6 % at 0.04. The table reproduces that comb (its
+teeth move with theta_d, hence K_COS_TT), it does not fix it: raise n_nodes for small beta.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Sequence
+
+import drjit as dr
+import numpy as np
+
+from .. import backend as _backend
+from ..frame import wrap_pi
+from .azimuthal import azimuthal_scattering_sum, residual_energy
+
+__all__ = ["AzimuthalTable", "get_table", "grid_size", "table_errors", "K_PHI", "K_COS", "P_SAT",
+           "MAX_CELLS"]
+
+#: phi step in units of the order's azimuthal std sigma_p = sqrt(v_N)
+K_PHI = 0.1
+#: rows (cubic) in cos theta_d for p >= 2: K_COS (min(p, P_SAT) - 1) / sigma_p
+K_COS = 6.5
+#: orders above P_SAT get the rows of order P_SAT
+P_SAT = 5
+#: rows in cos theta_d for TT: max(N_COS_TT, K_COS_TT / sigma_TT)
+N_COS_TT = 48
+K_COS_TT = 3.5
+#: rows of the linear variant per cubic row (same accuracy, measured 2.5-3x), used when order
+#: P_SAT's linear grid has <= LINEAR_MAX_CELLS cells (beta >~ 0.15; 2 gathers per pair instead of 4)
+LINEAR_ROWS = 3
+LINEAR_MAX_CELLS = 60_000
+#: bounds on the grid sizes of one order (an order beyond them is left to the quadrature)
+N_MIN = 33
+N_PHI_MAX = 8193
+N_COS_MAX = 1025
+N_COS_MAX_LINEAR = 3 * N_COS_MAX
+#: cells per channel (all tabulated orders): orders are tabulated from p = 1 up while they fit
+MAX_CELLS = 4_000_000
+#: rows of the 1-D table of the closed-form tail (a function of cos theta_d only; linear)
+N_TAIL = 2049
+
+
+def grid_size(p: int, v_n: float) -> tuple[int, int]:
+    """(n_phi, n_cos) of the cubic-in-theta_d table of order p, azimuthal variance v_n (unclamped)."""
+    sigma = math.sqrt(max(float(v_n), 1e-30))
+    n_phi = max(math.ceil(math.pi / (K_PHI * sigma)) + 1, N_MIN)
+    if p == 1:
+        n_cos = max(N_COS_TT, math.ceil(K_COS_TT / sigma))
+    else:
+        n_cos = max(math.ceil(K_COS * (min(p, P_SAT) - 1) / sigma), N_MIN)
+    return int(n_phi), int(n_cos)
+
+
+#: row coordinate s in [0, 1] of c = cos theta_d: c = (s + s^2) / 2
+def _cos_of_row(s):
+    return 0.5 * s * (1.0 + s)
+
+
+def _row_of_cos(c):
+    return dr.sqrt(0.25 + 2.0 * c) - 0.5
+
+
+def _catmull_rom(t):
+    """Catmull-Rom weights of rows k-1, k, k+1, k+2 at fraction t of [k, k+1] (they sum to 1)."""
+    t2 = t * t
+    t3 = t2 * t
+    return (0.5 * (-t3 + 2.0 * t2 - t),
+            0.5 * (3.0 * t3 - 5.0 * t2 + 2.0),
+            0.5 * (-3.0 * t3 + 4.0 * t2 + t),
+            0.5 * (t3 - t2))
+
+
+def _cells(grids) -> int:
+    return sum(n_phi * (n_cos + 2) for n_phi, n_cos in grids.values())
+
+
+class AzimuthalTable:
+    """N_p(phi, cos theta_d) for the orders of ``terms`` = [(p, v_N), ...] (ascending p) and each
+    mu_a channel, plus (optionally) ``residual_energy(tail_order, theta_d)``.
+
+    ``resolution``: None (the rule of the module docstring) or {p: (n_phi, n_cos)} (exactly these
+    orders and grids); ``interpolation``: None (rule), "linear" or "cubic" (in cos theta_d).
+    Attributes: ``orders`` (tabulated), ``quadrature_orders`` (left to the quadrature), ``grids``,
+    ``interpolation``, ``build_seconds``. Read with :meth:`orders_at` and :meth:`tail_at`.
+    """
+
+    def __init__(self, eta: float, terms: Sequence[tuple[int, float]], mu_a: Sequence[float],
+                 n_nodes: int = 70, tail_order: int | None = None, resolution=None,
+                 interpolation: str | None = None, backend: str = "llvm"):
+        t0 = time.perf_counter()
+        self.eta = float(eta)
+        self.terms = sorted((int(p), float(v)) for p, v in terms)
+        self.mu_a = tuple(float(m) for m in mu_a)
+        self.n_nodes = int(n_nodes)
+        self.tail_order = None if tail_order is None else int(tail_order)
+        self.backend = backend
+        if interpolation not in (None, "linear", "cubic"):
+            raise ValueError(f"interpolation must be 'linear' or 'cubic', got {interpolation!r}")
+        if resolution:
+            grids = {p: tuple(int(a) for a in resolution[p]) for p, _ in self.terms if p in resolution}
+            self.interpolation = interpolation or "cubic"
+        else:
+            grids, self.interpolation = self._rule_grids(interpolation)
+        self.grids = grids
+        self.orders = [p for p, _ in self.terms if p in grids]
+        self.quadrature_orders = [p for p, _ in self.terms if p not in grids]
+        F64 = _backend.arrays(backend).Float64
+        chunks = []
+        for p, v in self.terms:
+            if p not in grids:
+                continue
+            n_phi, n_cos = grids[p]
+            x = np.linspace(0.0, math.pi, n_phi)
+            c = _cos_of_row(np.linspace(0.0, 1.0, n_cos))
+            C, X = np.meshgrid(c, x, indexing="ij")
+            vals = azimuthal_scattering_sum([(p, v, None)], F64(X.ravel()), F64(np.arccos(C.ravel())),
+                                            self.eta, list(self.mu_a), self.n_nodes)
+            for ch in range(len(self.mu_a)):
+                a = np.asarray(vals[ch], dtype=np.float64).reshape(n_cos, n_phi)
+                # ghost rows (s = -ds and 1 + ds) by quadratic extrapolation, for Catmull-Rom
+                lo = 3.0 * a[0] - 3.0 * a[1] + a[2]
+                hi = 3.0 * a[-1] - 3.0 * a[-2] + a[-3]
+                chunks.append(np.concatenate([lo[None], a, hi[None]]))
+        self._blocks = chunks                     # (n_cos + 2, n_phi) per (order, channel)
+        self.tail64 = None
+        if self.tail_order is not None:
+            c = np.linspace(0.0, 1.0, N_TAIL)
+            res = residual_energy(self.tail_order, F64(np.arccos(c)), self.eta, list(self.mu_a), self.n_nodes)
+            self.tail64 = np.concatenate([np.asarray(r, dtype=np.float64) for r in res])
+        self._arrays = {}
+        self._lock = threading.Lock()
+        self.build_seconds = time.perf_counter() - t0
+
+    # -- resolution ------------------------------------------------------------------------------
+    def _rule_grids(self, interpolation):
+        """Full-resolution grids of the orders p = 1, 2, ... that fit (module docstring)."""
+        cubic = {p: grid_size(p, v) for p, v in self.terms}
+        linear = {p: (n_phi, LINEAR_ROWS * n_cos) for p, (n_phi, n_cos) in cubic.items()}
+        if interpolation is None:
+            # decided on order P_SAT (the most rows) alone, so that an order's grid does not
+            # depend on which other orders the table holds (max_order)
+            vs = dict(self.terms)
+            v_sat = next((v for p, v in self.terms if p >= 2), 4.0 * vs.get(1, 0.25))
+            n_phi, n_cos = grid_size(P_SAT, v_sat)
+            small = n_phi * (LINEAR_ROWS * n_cos + 2) <= LINEAR_MAX_CELLS
+            interpolation = "linear" if small else "cubic"
+        full = linear if interpolation == "linear" else cubic
+        n_cos_max = N_COS_MAX_LINEAR if interpolation == "linear" else N_COS_MAX
+        grids = {}
+        for p, _ in self.terms:
+            n_phi, n_cos = full[p]
+            if n_phi > N_PHI_MAX or n_cos > n_cos_max or _cells(grids) + n_phi * (n_cos + 2) > MAX_CELLS:
+                break                              # this order and all above: quadrature
+            grids[p] = (n_phi, n_cos)
+        return grids, interpolation
+
+    @property
+    def cells(self) -> int:
+        """Stored values (all tabulated orders and channels, ghost rows included)."""
+        return int(sum(b.size for b in self._blocks))
+
+    def describe(self) -> dict:
+        return {"grids": {p: list(g) for p, g in self.grids.items()}, "interpolation": self.interpolation,
+                "quadrature_orders": list(self.quadrature_orders), "n_nodes": self.n_nodes,
+                "cells": self.cells, "build_seconds": round(self.build_seconds, 3)}
+
+    # -- lookup ------------------------------------------------------------------------------------
+    def _device(self, Float):
+        """(table, tail, packed, offsets) as Dr.Jit arrays for ``Float`` (converted once per type).
+
+        float32: every row is stored as n_phi - 1 uint64 words, word j holding the float32 bits of
+        the nodes j (low half) and j + 1 (high half), so that one 64-bit gather fetches both phi
+        neighbours. float64: the plain node values."""
+        key = Float
+        with self._lock:
+            if key not in self._arrays:
+                single = dr.type_v(Float) == dr.VarType.Float32
+                words, offsets, offset, i = [], {}, 0, 0
+                for p in self.orders:
+                    offsets[p] = offset
+                    for _ in self.mu_a:
+                        blk = self._blocks[i]
+                        i += 1
+                        if single:
+                            bits = blk.astype(np.float32).view(np.uint32).astype(np.uint64)
+                            w = (bits[:, :-1] | (bits[:, 1:] << np.uint64(32))).ravel()
+                        else:
+                            w = blk.ravel()
+                        words.append(w)
+                        offset += w.size
+                if single:
+                    Store = dr.uint64_array_t(Float)
+                    data = Store(np.concatenate(words) if words else np.zeros(1, np.uint64))
+                else:
+                    data = Float(np.concatenate(words) if words else np.zeros(1))
+                tail = None
+                if self.tail64 is not None:
+                    tail = Float(self.tail64.astype(np.float32 if single else np.float64))
+                dr.eval(data, tail)
+                self._arrays[key] = (data, tail, single, offsets)
+            return self._arrays[key]
+
+    def orders_at(self, orders: Sequence[int], phi, cos_d) -> dict[int, list]:
+        """{p: [N_p(phi, cos_d) per channel]} for tabulated orders ``orders`` (one kernel, no eval)."""
+        Float = type(phi)
+        UInt = dr.uint32_array_t(Float)
+        data, _, packed, offsets = self._device(Float)
+        Store = dr.uint64_array_t(Float) if packed else None
+        n_mu = len(self.mu_a)
+        cubic = self.interpolation == "cubic"
+        x = dr.abs(wrap_pi(phi))
+        s = _row_of_cos(dr.clip(cos_d, 0.0, 1.0))
+        out, cache_phi, cache_row = {}, {}, {}
+        for p in orders:
+            if p not in self.grids:
+                raise KeyError(f"order {p} is not tabulated (quadrature orders: {self.quadrature_orders})")
+            n_phi, n_cos = self.grids[p]
+            if n_phi not in cache_phi:
+                u = x * ((n_phi - 1) / math.pi)
+                j = dr.clip(dr.floor(u), 0.0, n_phi - 2.0)
+                cache_phi[n_phi] = (UInt(j), u - j)
+            j, fu = cache_phi[n_phi]
+            if n_cos not in cache_row:
+                t = s * (n_cos - 1.0)
+                k = dr.clip(dr.floor(t), 0.0, n_cos - 2.0)
+                f = t - k
+                # stored row = row + 1 (ghost row 0): cubic reads rows k-1 .. k+2 = stored k .. k+3,
+                # linear rows k, k+1 = stored k+1, k+2
+                cache_row[n_cos] = (UInt(k), _catmull_rom(f)) if cubic else (UInt(k) + 1, (1.0 - f, f))
+            k, w = cache_row[n_cos]
+            row = n_phi - 1 if packed else n_phi
+            base = k * row + j
+            size = (n_cos + 2) * row
+            chans = []
+            for ch in range(n_mu):
+                idx = base + (offsets[p] + ch * size)
+                acc = 0.0
+                for m in range(len(w)):
+                    if packed:
+                        word = dr.gather(Store, data, idx + m * row)
+                        a = dr.reinterpret_array(Float, UInt(word))
+                        b = dr.reinterpret_array(Float, UInt(word >> 32))
+                    else:
+                        a = dr.gather(Float, data, idx + m * row)
+                        b = dr.gather(Float, data, idx + (m * row + 1))
+                    acc = acc + w[m] * dr.fma(fu, b - a, a)
+                chans.append(dr.maximum(acc, 0.0))
+            out[p] = chans
+        return out
+
+    def tail_at(self, cos_d) -> list:
+        """[residual_energy(tail_order, theta_d) per channel] (linear in cos theta_d)."""
+        if self.tail64 is None:
+            raise ValueError("this table has no tail")
+        Float = type(cos_d)
+        UInt = dr.uint32_array_t(Float)
+        _, tail, _, _ = self._device(Float)
+        t = dr.clip(cos_d, 0.0, 1.0) * (N_TAIL - 1.0)
+        k = dr.clip(dr.floor(t), 0.0, N_TAIL - 2.0)
+        f = t - k
+        k = UInt(k)
+        out = []
+        for ch in range(len(self.mu_a)):
+            a = dr.gather(Float, tail, k + ch * N_TAIL)
+            b = dr.gather(Float, tail, k + (ch * N_TAIL + 1))
+            out.append(dr.maximum(dr.fma(f, b - a, a), 0.0))
+        return out
+
+
+def table_errors(table: AzimuthalTable, orders: Sequence[int], theta_d, oversample: int = 4) -> dict:
+    """The accuracy metric of the module docstring for the sum over ``orders`` (one order, or
+    4..P for the rest lobe; all tabulated) at the angles ``theta_d`` (numpy array), per channel.
+
+    phi: ``oversample`` points per cell of the finest of those orders' phi grids, over [0, pi]. The
+    reference is the float64 quadrature. Returns {"l1": (channel, theta_d), "max": (channel,
+    theta_d), "energy": (channel, theta_d)} with energy = |int N_table / int N_quad - 1|."""
+    F64 = _backend.arrays(table.backend).Float64
+    n_phi = max(table.grids[p][0] for p in orders)
+    x = np.linspace(0.0, math.pi, oversample * (n_phi - 1) + 1)
+    td = np.asarray(theta_d, dtype=np.float64)
+    T, X = np.meshgrid(td, x, indexing="ij")
+    phi, th = F64(X.ravel()), F64(T.ravel())
+    vn = dict(table.terms)
+    ref = azimuthal_scattering_sum([(p, vn[p], None) for p in orders], phi, th, table.eta,
+                                   list(table.mu_a), table.n_nodes)
+    got = table.orders_at(list(orders), phi, dr.cos(th))
+    l1, mx, en = [], [], []
+    for ch in range(len(table.mu_a)):
+        r = np.asarray(ref[ch], dtype=np.float64).reshape(T.shape)
+        g = sum(np.asarray(got[p][ch], dtype=np.float64) for p in orders).reshape(T.shape)
+        err = np.abs(g - r)
+        tot = np.maximum(r.sum(axis=1), 1e-300)
+        l1.append(err.sum(axis=1) / tot)
+        en.append(np.abs(g.sum(axis=1) / tot - 1.0))
+        big = r >= 0.01 * r.max(axis=1, keepdims=True)
+        mx.append(np.where(big, err / np.maximum(r, 1e-300), 0.0).max(axis=1))
+    return {"l1": np.array(l1), "max": np.array(mx), "energy": np.array(en)}
+
+
+_CACHE: dict = {}
+_CACHE_LOCK = threading.Lock()
+_CACHE_SIZE = 16
+
+
+def get_table(eta, terms, mu_a, n_nodes=70, tail_order=None, resolution=None, interpolation=None,
+              backend="llvm") -> AzimuthalTable:
+    """An :class:`AzimuthalTable`, built once per distinct argument set (small LRU cache), so that
+    models of the same material (nonsep and its d'Eon tail, repeated constructions) share it."""
+    key = (float(eta), tuple(sorted((int(p), float(v)) for p, v in terms)), tuple(float(m) for m in mu_a),
+           int(n_nodes), tail_order, None if resolution is None else tuple(sorted(resolution.items())),
+           interpolation, backend)
+    with _CACHE_LOCK:
+        table = _CACHE.pop(key, None)
+        if table is not None:
+            _CACHE[key] = table                   # most recently used last
+            return table
+    table = AzimuthalTable(eta, terms, mu_a, n_nodes=n_nodes, tail_order=tail_order,
+                           resolution=resolution, interpolation=interpolation, backend=backend)
+    with _CACHE_LOCK:
+        _CACHE[key] = table
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+    return table
