@@ -164,7 +164,68 @@ def bench_eval(rays: int, out, repeats: int = 3) -> dict:
     return results
 
 
-BENCHES = {"simulate": bench_simulate, "eval": bench_eval}
+def bench_sample(rays: int, out, repeats: int = 3) -> dict:
+    """model.sample (direction, weight and pdf; float32, LLVM) of each model vs Mitsuba 3's ``hair``
+    ``sample`` on the same incident directions and material as ``bench eval``."""
+    import numpy as np
+
+    from . import backend as _backend  # noqa: F401
+    import drjit as dr
+    import mitsuba as mi
+
+    from . import models
+    from .fiber import Fiber, deg
+
+    m = EVAL_MATERIAL
+    fib = Fiber(eta=m["eta"], beta=m["beta"], alpha=deg(m["alpha_deg"]), mu_a=m["sigma_a"])
+    n = int(min(max(rays, 1 << 16), 1 << 20))
+    wi_np, _ = _eval_directions(n, seed=2024)
+    rng = np.random.default_rng(7)
+    previous = mi.variant()
+    mi.set_variant("llvm_ad_rgb")
+    try:
+        hair = mi.load_dict({"type": "hair", "longitudinal_roughness": m["beta"], "azimuthal_roughness": m["beta"],
+                             "scale_tilt": m["alpha_deg"], "int_ior": m["eta"], "ext_ior": 1.0,
+                             "sigma_a": {"type": "rgb", "value": list(m["sigma_a"])}})
+        ctx = mi.BSDFContext()
+        si = mi.SurfaceInteraction3f()
+        si.wi = mi.Vector3f(np.stack([wi_np[1], wi_np[0], wi_np[2]]))     # fiberlab (x, y, z) = Mitsuba (y, x, z)
+        u1 = mi.Float(rng.random(n, dtype=np.float32))
+        u2 = mi.Point2f(rng.random((2, n), dtype=np.float32))
+
+        def run_hair():
+            bs, w = hair.sample(ctx, si, u1, u2)
+            dr.eval(bs.wo, bs.pdf, w)
+            dr.sync_thread()
+
+        results = {}
+        for name in ("nonsep", "deon2011", "chiang2016"):
+            model = (models.get(name, fib, beta_m=m["beta"], beta_n=m["beta"]) if name == "chiang2016"
+                     else models.get(name, fib))
+            wi = dr.llvm.Array3f(wi_np)
+            u = [model.Float(rng.random(n, dtype=np.float32)) for _ in range(model.sample_dimensions)]
+
+            def run_model():
+                wo, w, pd = model.sample(wi, u)
+                dr.eval(wo, w, pd)
+                dr.sync_thread()
+
+            run_model()
+            run_hair()
+            t_fl = t_mi = float("inf")
+            for _ in range(repeats):
+                t_fl = min(t_fl, _best_of(run_model, 1))
+                t_mi = min(t_mi, _best_of(run_hair, 1))
+            results[name] = {"fiberlab_samples_per_s": n / t_fl, "mitsuba_samples_per_s": n / t_mi}
+            _print(out, f"sample  {name} ({n} samples, with pdf): {n / t_fl / 1e6:.3f} M samples/s   "
+                        f"mitsuba hair: {n / t_mi / 1e6:.2f} M samples/s   ratio {t_mi / t_fl:.3f}")
+    finally:
+        if previous is not None and previous != "llvm_ad_rgb":
+            mi.set_variant(previous)
+    return results
+
+
+BENCHES = {"simulate": bench_simulate, "eval": bench_eval, "sample": bench_sample}
 
 
 def run(what: str, rays: int, out) -> None:

@@ -55,6 +55,7 @@ from ..lobes.azimuthal import (attenuation_residual, azimuthal_scattering_sum, r
 from ..lobes.azimuthal_table import get_table
 from ..lobes.longitudinal import _fold_cone, longitudinal_scattering
 from ..special import gauss_legendre
+from ..sampling.fixed_point import FixedPointSampling
 from .base import FiberModel
 
 __all__ = ["DEon2011", "longitudinal_std", "cone_shift", "azimuthal_variance", "AZIMUTHAL"]
@@ -154,7 +155,7 @@ def azimuthal_variance(p: int, beta: float) -> float:
     return 0.5 * beta * beta if p == 1 else 2.0 * beta * beta
 
 
-class DEon2011(FiberModel):
+class DEon2011(FixedPointSampling, FiberModel):
     """Separable d'Eon 2011 fiber model with explicit orders (module docstring for parameters).
 
     Options: ``n_nodes`` (Gauss-Legendre nodes in h, paper: 70), ``max_order`` (last explicit order
@@ -356,18 +357,3 @@ class DEon2011(FiberModel):
         out["rest"] = [e + m_tail * dr.inv_two_pi * t for e, t in zip(explicit, tail)]
         dr.eval(out["rest"])
         return out
-
-    # -- sampling (fiberlab.sampling.fixed_point) -----------------------------------------------------
-    sample_dimensions = 6
-
-    def sample(self, wi, u, iterations: int | None = None, weights: str = "eval"):
-        """d'Eon et al. 2013: h, lobe, M, then the Gaussian azimuth (one iteration is exact)."""
-        from ..sampling import fixed_point
-
-        it = fixed_point.DEFAULT_ITERATIONS if iterations is None else iterations
-        return fixed_point.sample(self, wi, u, iterations=it, weights=weights)
-
-    def pdf(self, wi, wo):
-        from ..sampling import fixed_point
-
-        return fixed_point.pdf(self, wi, wo)

@@ -44,6 +44,7 @@ from ..grid import LOBES
 from ..lobes.azimuthal import azimuthal_scattering_sum, smooth_reflection_azimuth
 from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.nusselt import _phi_tt_gamma, cone_angle, h_from_phi_tt, lobe_geometry, variance_derived
+from ..sampling.fixed_point import FixedPointSampling
 from .base import FiberModel
 from .deon2011 import azimuthal_variance, fast_longitudinal
 from .deon2011 import DEon2011, lazy_eval
@@ -76,7 +77,7 @@ WIDTHS = ("derived", "printed")
 V_MIN = 1e-8
 
 
-class NonSeparable(FiberModel):
+class NonSeparable(FixedPointSampling, FiberModel):
     """The paper's R, TT and TRT lobes plus d'Eon 2011 higher orders (module docstring)."""
 
     name = "nonsep"
@@ -235,18 +236,3 @@ class NonSeparable(FiberModel):
         tail = self.tail.lobes(theta_i, theta_o, phi)
         out["TRRT"], out["rest"] = tail["TRRT"], tail["rest"]
         return out
-
-    # -- sampling (fiberlab.sampling.fixed_point) -----------------------------------------------------
-    sample_dimensions = 6
-
-    def sample(self, wi, u, iterations: int | None = None, weights: str = "eval"):
-        """The paper's fixed-point sampler (§3); iterations default to 6 (Fig. 7)."""
-        from ..sampling import fixed_point
-
-        it = fixed_point.DEFAULT_ITERATIONS if iterations is None else iterations
-        return fixed_point.sample(self, wi, u, iterations=it, weights=weights)
-
-    def pdf(self, wi, wo):
-        from ..sampling import fixed_point
-
-        return fixed_point.pdf(self, wi, wo)

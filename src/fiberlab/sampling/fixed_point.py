@@ -37,12 +37,27 @@ from ..lobes.azimuthal import attenuation, attenuation_residual, azimuthal_shift
 from ..lobes.longitudinal import longitudinal_scattering, sample_longitudinal
 from ..special import gauss_legendre, wrapped_gaussian
 
-__all__ = ["SAMPLE_DIMENSIONS", "DEFAULT_ITERATIONS", "sample", "pdf", "orders"]
+__all__ = ["SAMPLE_DIMENSIONS", "DEFAULT_ITERATIONS", "FixedPointSampling", "sample", "pdf", "orders"]
 
 SAMPLE_DIMENSIONS = 6
 #: fixed iteration count (the paper's Fig. 7 uses 6)
 DEFAULT_ITERATIONS = 6
 WEIGHTS = ("eval", "paper")
+
+
+class FixedPointSampling:
+    """Mixin giving a model (nonsep, deon2011) ``sample``/``pdf`` through this module."""
+
+    sample_dimensions = SAMPLE_DIMENSIONS
+
+    def sample(self, wi, u, iterations: int | None = None, weights: str = "eval"):
+        """The fixed-point sampler (module docstring); ``iterations`` defaults to 6 (paper Fig. 7),
+        one is exact for separable lobes (deon2011: d'Eon et al. 2013)."""
+        return sample(self, wi, u, iterations=DEFAULT_ITERATIONS if iterations is None else iterations,
+                      weights=weights)
+
+    def pdf(self, wi, wo):
+        return pdf(self, wi, wo)
 
 
 # --- what the sampler needs to know about a model ---------------------------------------------------
