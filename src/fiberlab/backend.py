@@ -74,7 +74,7 @@ from drjit.llvm import Float
 x = dr.arange(Float, 64) / 7.0
 y = dr.minimum(dr.maximum(x, 1.5), 4.0)
 dr.eval(y)
-print(float(dr.sum(y)))
+print(y[3], y[63])
 """
 
 
