@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import operator
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import drjit as dr
 

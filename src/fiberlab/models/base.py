@@ -6,10 +6,8 @@ both directions pointing away from the fiber (axis +x).
 """
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
-import drjit as dr
 import numpy as np
 import xarray as xr
 

@@ -53,7 +53,7 @@ from ..grid import LOBES
 from ..lobes.azimuthal import (attenuation_residual, azimuthal_scattering_sum, residual_energy,
                                smooth_reflection_azimuth)
 from ..lobes.azimuthal_table import get_table
-from ..lobes.longitudinal import _fold_cone, longitudinal_scattering
+from ..lobes.longitudinal import longitudinal_scattering
 from ..special import gauss_legendre
 from ..sampling.fixed_point import FixedPointSampling
 from .base import FiberModel
@@ -69,58 +69,6 @@ RESIDUAL_TOLERANCE = 1e-4
 RESIDUAL_THETA_D_MAX = 1.4
 #: range of the automatic max_order
 AUTO_ORDER_RANGE = (4, 64)
-
-
-# --- float32 longitudinal function for the table path ----------------------------------------------
-# lobes.longitudinal.longitudinal_scattering sums 31-term series for ln i0e (float64 accuracy) and
-# evaluates both of its branches for every lane; in float32 that is most of the cost of a lobe. The
-# same two expansions (power series A&S 9.6.10, Hankel A&S 9.7.1), truncated for float32 and switched
-# at x = 8, give the same M to ~1e-6 relative (measured against the float64 M, the float32 of both
-# is ~4e-6), at about half the cost. Used only by azimuthal="table" in float32.
-_F32_SWITCH = 8.0
-_F32_SERIES = [(_F32_SWITCH ** 2 / 4.0) ** k / math.factorial(k) ** 2 for k in range(16)]   # in (x/8)^2
-_F32_HANKEL = [1.0]
-for _k in range(1, 11):
-    _F32_HANKEL.append(_F32_HANKEL[-1] * (2 * _k - 1) ** 2 / (8.0 * _k))
-del _k
-
-
-def _horner(y, coeffs):
-    acc = coeffs[-1]
-    for c in reversed(coeffs[:-1]):
-        acc = dr.fma(acc, y, c)
-    return acc
-
-
-def _log_i0e_f32(x):
-    """ln(e^-|x| I0(x)) to ~1e-8 absolute for float32: series below 8 (16 terms, error < 2e-9
-    relative at 8), Hankel expansion above (11 terms, < 2e-8); one log for both branches."""
-    ax = dr.abs(x)
-    big = ax >= _F32_SWITCH
-    xs = dr.select(big, _F32_SWITCH, ax)
-    xb = dr.select(big, ax, _F32_SWITCH)
-    series = _horner(xs * xs * (1.0 / (_F32_SWITCH * _F32_SWITCH)), _F32_SERIES)   # I0(xs)
-    hankel = _horner(1.0 / xb, _F32_HANKEL) * dr.rsqrt(dr.two_pi * xb)             # e^-xb I0(xb)
-    return dr.log(dr.select(big, hankel, series)) - dr.select(big, 0.0, xs)
-
-
-def fast_longitudinal(v, theta_cone, theta_o):
-    """M(v, theta_cone, theta_o) of :func:`~fiberlab.lobes.longitudinal.longitudinal_scattering`
-    (same log form, same cone folding and clamps) with the float32 ln i0e above. ``v`` a Python
-    float (the d'Eon widths: constants folded in Python) or an array (v <= MAX_VARIANCE = 10 keeps
-    1 - e^{-2/v} >= 0.18, so its plain float32 log is accurate)."""
-    if isinstance(v, (int, float)):
-        v = max(float(v), 1e-30)
-        inv_v = 1.0 / v
-        const = -math.log(v) - math.log(-math.expm1(-2.0 * inv_v))
-    else:
-        v = dr.maximum(v, 1e-30)
-        inv_v = 1.0 / v
-        const = -dr.log(v) - dr.log(dr.maximum(1.0 - dr.exp(-2.0 * inv_v), 1e-30))
-    tc = _fold_cone(theta_cone)
-    a = dr.maximum(dr.cos(tc) * dr.cos(theta_o), 0.0) * inv_v
-    s = dr.sin(0.5 * (theta_o - tc))
-    return dr.exp(const - 2.0 * s * s * inv_v + _log_i0e_f32(a))
 
 
 def lazy_eval(model, wi, wo) -> list:
@@ -174,8 +122,6 @@ class DEon2011(FixedPointSampling, FiberModel):
         self.azimuthal = azimuthal
         self.backend = backend
         self._table = None
-        #: float32 table path: the float32 M (fast_longitudinal); the quadrature path keeps the reference M
-        self._fast_m = azimuthal == "table" and dtype == "float32"
         f = self.fiber
         if f.eta <= 1.0:
             raise FiberlabError(
@@ -264,8 +210,6 @@ class DEon2011(FixedPointSampling, FiberModel):
     def _M(self, p, theta_i, theta_o):
         """M_p(v_p, theta_cone_p = -(theta_i - s_p alpha), theta_o) (paper eq. 5)."""
         cone = -(theta_i - cone_shift(p) * self.fiber.alpha)
-        if self._fast_m:
-            return fast_longitudinal(self.variance(p), cone, theta_o)
         return longitudinal_scattering(self.variance(p), cone, theta_o)
 
     def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:

@@ -46,7 +46,7 @@ from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.nusselt import _phi_tt_gamma, cone_angle, h_from_phi_tt, lobe_geometry, variance_derived
 from ..sampling.fixed_point import FixedPointSampling
 from .base import FiberModel
-from .deon2011 import azimuthal_variance, fast_longitudinal
+from .deon2011 import azimuthal_variance
 from .deon2011 import DEon2011, lazy_eval
 
 __all__ = ["NonSeparable", "WIDTHS", "V_MIN", "TT_NEWTON_STEPS"]
@@ -174,8 +174,6 @@ class NonSeparable(FixedPointSampling, FiberModel):
     def longitudinal(self, p: int, theta_i, theta_o, phi):
         """M_p(v_p(phi), theta_cone,p(phi), theta_o), the non-separable longitudinal function."""
         cone, v = self.geometry(p, theta_i, theta_o, phi)
-        if self.tail._fast_m:
-            return fast_longitudinal(v, cone, theta_o)
         return longitudinal_scattering(v, cone, theta_o)
 
     def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
