@@ -31,13 +31,13 @@ def bench_simulate(rays: int, out, repeats: int = 3) -> dict:
     simulate(fib, 0.5, rays=min(rays, 1 << 20), seed=1)                       # compile + warm up
     t_fl = _best_of(lambda: simulate(fib, 0.5, rays=rays, seed=2), repeats)
     # Mitsuba's roughdielectric has no scale tilt: the peer runs alpha = 0 (same cost per bounce)
-    trace_with_mitsuba(0.5, 1.55, 0.1, rays=min(rays, 1 << 20), mu_a=PAPER_MU_A, seed=1)
-    t_mi = _best_of(lambda: trace_with_mitsuba(0.5, 1.55, 0.1, rays=rays, mu_a=PAPER_MU_A, seed=2), repeats)
+    trace_with_mitsuba(0.5, 1.55, 0.1, rays=min(rays, 1 << 20), mu_a=PAPER_MU_A, seed=1, max_depth=1024)
+    t_mi = _best_of(lambda: trace_with_mitsuba(0.5, 1.55, 0.1, rays=rays, mu_a=PAPER_MU_A, seed=2, max_depth=1024), repeats)
     r_fl, r_mi = rays / t_fl, rays / t_mi
-    out.print(f"simulate  fiberlab (θi=0.5, β=0.1, α=-2°, 14 μa): {r_fl / 1e6:7.2f} M paths/s   "
+    _print(out, f"simulate  fiberlab (θi=0.5, β=0.1, α=-2°, 14 μa): {r_fl / 1e6:7.2f} M paths/s   "
               f"mitsuba cylinder+roughdielectric: {r_mi / 1e6:7.2f} M paths/s   ratio {r_fl / r_mi:.2f}")
     grid_s = PAPER_GRID_TRACES * PAPER_RAYS / r_fl
-    out.print(f"simulate  paper grid estimate ({PAPER_GRID_TRACES} traces x 1e7 rays, 14 μa each): "
+    _print(out, f"simulate  paper grid estimate ({PAPER_GRID_TRACES} traces x 1e7 rays, 14 μa each): "
               f"{grid_s / 60:.1f} min fiberlab vs {PAPER_GRID_TRACES * PAPER_RAYS / r_mi / 60:.1f} min mitsuba   "
               f"ratio {r_fl / r_mi:.2f}")
     return {"fiberlab_paths_per_s": r_fl, "mitsuba_paths_per_s": r_mi, "paper_grid_minutes": grid_s / 60}

@@ -190,7 +190,7 @@ def bench(
         base, _, exp = rays.partition("**")
         rays = str(int(base) ** int(exp)) if base.strip().isdigit() and exp.strip().isdigit() else rays
     n = parse_count(rays, "--rays")
-    run(what, rays=n, out=console)
+    run(what, rays=n, out=Console(soft_wrap=True))
 
 
 def main():

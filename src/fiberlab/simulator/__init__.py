@@ -35,7 +35,7 @@ from .tally import Tally
 from .tracer import LOSS_CAUSES, Layout
 
 #: rays per batch; part of the definition of a run (h is stratified per batch), so fixed
-BATCH = 1 << 22
+BATCH = 1 << 23
 
 
 def _seed_state(seed: int) -> int:

@@ -62,20 +62,18 @@ class Tally:
         n = dr.width(slot)
         G = self.n_groups
         group = self._group(slot)
-        # per-group bounds of a contribution: max w, min L, count
-        wmax = dr.zeros(F, G)
-        lmin = dr.full(F, 1e30, G)
-        cnt = dr.zeros(U32, G)
-        dr.scatter_reduce(dr.ReduceOp.Max, wmax, w, group, mode=dr.ReduceMode.Expand)
-        dr.scatter_reduce(dr.ReduceOp.Min, lmin, L, group, mode=dr.ReduceMode.Expand)
-        dr.scatter_reduce(dr.ReduceOp.Add, cnt, U32(1), group, mode=dr.ReduceMode.Expand)
-        dr.eval(wmax, lmin, cnt)
-        wmax_h = np.asarray(wmax, dtype=np.float64)
-        lmin_h = np.asarray(lmin, dtype=np.float64)
-        cnt_h = np.maximum(np.asarray(cnt, dtype=np.float64), 1.0)
+        # per-group bounds of a contribution, max w and min L, in one packet reduction of (w, -L)
+        # (a third of the cost of two separate ones)
+        bounds = dr.full(F, -1e30, 2 * G)
+        dr.scatter_reduce(dr.ReduceOp.Max, bounds, mod.ArrayXf([w, -L]), group, mode=dr.ReduceMode.Expand)
+        dr.eval(bounds)
+        b = np.asarray(bounds, dtype=np.float64).reshape(G, 2)
+        wmax_h, lmin_h = b[:, 0], -b[:, 1]
+        cnt_h = np.full(G, float(n))          # the batch size bounds every group's path count
         # The scale of group g at μ_k is exp(ls[g, k]) with ls = A_g + μ_k B_g:
-        #   A_g = 62 ln 2 - ln(count_g) - ln(max w in g),  B_g = min L in g,
-        # so that count_g * (largest contribution) * scale <= 2^62 and no uint64 sum overflows.
+        #   A_g = 62 ln 2 - ln(n) - ln(max w in g),  B_g = min L in g,
+        # so that n * (largest contribution) * scale <= 2^62 and no uint64 sum overflows; the
+        # resolution is n 2^-62 ~ 2e-12 of the group's largest contribution.
         A = (_LOG_TARGET - np.log(cnt_h) - np.log(np.maximum(wmax_h, 1e-30))).astype(np.float32)
         B = np.minimum(lmin_h, 1e4).astype(np.float32)
         c0 = dr.log(dr.maximum(w, 1e-38)) + dr.gather(F, F(A), group)   # ln w + A_g
@@ -85,7 +83,6 @@ class Tally:
         sqf = dr.gather(F, F(sq_factor), group)
         zero = w <= 0.0
         A64, B64 = A.astype(np.float64), B.astype(np.float64)
-        slot_group = self._slot_groups()
         Packet = mod.ArrayXu64
         for start, width in _packets(len(self.mu)):
             k_end = min(start + width, len(self.mu))
@@ -109,18 +106,15 @@ class Tally:
             mu = np.asarray(self.mu[start:k_end])
             log_scale = A64[:, None] + mu[None, :] * B64[:, None]                     # (G, k)
             log_scale_sq = 2.0 * log_scale + np.log(sq_factor.astype(np.float64))[:, None]
-            self.sums[:, start:k_end] += ints.astype(np.float64) * np.exp(-log_scale)[slot_group]
+            # every slot of a lobe shares its group's scale: one block per lobe, no per-slot gather
+            inv = np.exp(-log_scale)
+            per, nl = self.lay.n_theta * self.lay.n_phi, self.lay.n_lobes
+            for g in range(nl):
+                rows = slice(g * per, (g + 1) * per)
+                self.sums[rows, start:k_end] += ints[rows] * inv[g]
+            self.sums[nl * per:, start:k_end] += ints[nl * per:] * inv[nl:]
             self.squares[:, start:k_end] += ints_sq.astype(np.float64) * np.exp(-log_scale_sq)
         self.rays += n
-
-    def _slot_groups(self) -> np.ndarray:
-        if not hasattr(self, "_sg"):
-            per_lobe = self.lay.n_theta * self.lay.n_phi
-            sg = np.empty(self.lay.n_slots, dtype=np.int64)
-            sg[: self.lay.n_bins] = np.arange(self.lay.n_bins) // per_lobe
-            sg[self.lay.n_bins:] = self.lay.n_lobes + np.arange(len(LOSS_CAUSES))
-            self._sg = sg
-        return self._sg
 
     # -- results -----------------------------------------------------------------------------------
     def histogram(self) -> np.ndarray:
