@@ -16,18 +16,9 @@ from pathlib import Path
 import fiberlab as fl
 from fiberlab.analysis.compare import compare, compare_figure
 
+BASELINES = ["deon2011", "chiang2016"]
 CONFIGS = [("fig2", "R", 0.08, a, 0.5) for a in (4.0, -4.0)] + \
           [("fig3-4", "TT,TRT", 0.04, -2.0, t) for t in (0.0, 0.5, 1.0, 1.4)]
-
-
-def model_set():
-    models, options = ["nonsep", "nonsep", "deon2011"], {}
-    try:
-        import fiberlab.models.chiang2016  # noqa: F401
-        models.append("chiang2016")
-    except ImportError:
-        pass
-    return models
 
 
 def main():
@@ -38,7 +29,7 @@ def main():
     args = ap.parse_args()
     work, out = Path(args.work), Path(args.out)
     (out / "img").mkdir(parents=True, exist_ok=True)
-    rows = []
+    rows, images = [], []
     for fig, lobes, beta, alpha_deg, theta_i in CONFIGS:
         tag = f"{fig}_b{beta:g}_a{alpha_deg:+g}_t{theta_i:g}"
         path = work / f"{tag}.zarr"
@@ -48,16 +39,14 @@ def main():
             sim = fl.simulate(fl.Fiber(eta=1.55, beta=beta, alpha=fl.deg(alpha_deg)), theta_i, rays=int(args.rays), seed=1)
             fl.save(sim, path)
         lobe_list = lobes.split(",")
-        names = ["nonsep", "nonsep", "deon2011"] + (["chiang2016"] if "chiang2016" in model_set() else [])
-        opts = {}
-        # two nonsep variants under distinct labels
-        table, _ = compare(sim, ["nonsep"], lobes=lobe_list, options={"nonsep": {"label": "nonsep"}})
+        # the two nonsep width variants under distinct labels, then the baselines
+        table, _ = compare(sim, ["nonsep"], lobes=lobe_list)
         t2, _ = compare(sim, ["nonsep"], lobes=lobe_list, options={"nonsep": {"widths": "printed", "label": "nonsep-printed"}})
-        t3, _ = compare(sim, [n for n in names[2:]], lobes=lobe_list)
+        t3, _ = compare(sim, BASELINES, lobes=lobe_list)
         table.update({k: v for k, v in t2.items() if k != "MC noise"})
         table.update(t3)
-        compare_figure(sim, out / "img" / f"paper_{tag}.png", models=names[2:] and ["nonsep"] + names[2:],
-                       lobes=lobe_list)
+        compare_figure(sim, out / "img" / f"paper_{tag}.png", models=["nonsep", *BASELINES], lobes=lobe_list)
+        images.append((tag, f"img/paper_{tag}.png"))
         for lobe in lobe_list:
             rows.append((fig, lobe, beta, alpha_deg, theta_i, {k: v[lobe] for k, v in table.items()}))
         print(tag, {k: {l: round(x, 3) for l, x in v.items()} for k, v in table.items()}, flush=True)
@@ -70,6 +59,8 @@ def main():
              "|---|---|---|---|---|" + "---|" * len(cols)]
     for fig, lobe, beta, a, t, vals in rows:
         lines.append(f"| {fig} | {lobe} | {beta:g} | {a:+g}° | {t:g} | " + " | ".join(f"{vals[c]:.3f}" for c in cols) + " |")
+    lines += ["", "Each picture: MC | nonsep | deon2011 | chiang2016, one row per lobe, shared colour scale per row.", ""]
+    lines += [f"![{tag}]({path})" for tag, path in images]
     (out / "accuracy.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
