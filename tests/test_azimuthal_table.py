@@ -148,7 +148,7 @@ def test_table_is_built_once_and_shared():
     fib = fl.Fiber(eta=1.5, beta=0.25, mu_a=(0.1, 0.3))
     a = fl.models.get("nonsep", fib)
     b = fl.models.get("deon2011", fib)
-    assert a.table is b.table is a.tail.table                   # one table per material
+    assert a.table is b.table                                  # one table per material
     d = a.table.describe()
     assert d["build_seconds"] > 0 and d["cells"] == a.table.cells and not d["quadrature_orders"]
     assert a.describe()["azimuthal"] == "table"

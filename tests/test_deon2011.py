@@ -110,8 +110,8 @@ def test_white_furnace_converges_to_one_as_lobes_narrow_at_grazing():
 class _SharedM(DEon2011):
     """Every lobe with the same M (TRT's width and cone): isolates N, A and the residual."""
 
-    def _M(self, p, theta_i, theta_o):
-        return super()._M(2, theta_i, theta_o)
+    def geometry(self, p, theta_i, theta_o, phi):
+        return super().geometry(2, theta_i, theta_o, phi)
 
 
 @pytest.mark.parametrize("beta", [0.02, 0.3])

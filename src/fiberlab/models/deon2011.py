@@ -207,10 +207,15 @@ class DEon2011(FixedPointSampling, FiberModel):
         return self._table
 
     # -- evaluation -----------------------------------------------------------------------------------
-    def _M(self, p, theta_i, theta_o):
-        """M_p(v_p, theta_cone_p = -(theta_i - s_p alpha), theta_o) (paper eq. 5)."""
-        cone = -(theta_i - cone_shift(p) * self.fiber.alpha)
-        return longitudinal_scattering(self.variance(p), cone, theta_o)
+    def geometry(self, p: int, theta_i, theta_o, phi):
+        """(theta_cone, v) of order p: constant width v_p, cone -(theta_i - s_p alpha). Subclasses
+        (nonsep) make them depend on phi; theta_o and phi are unused here."""
+        return -(theta_i - cone_shift(p) * self.fiber.alpha), self.variance(p)
+
+    def longitudinal(self, p: int, theta_i, theta_o, phi):
+        """M_p(v_p, theta_cone_p, theta_o) (paper eq. 5) with the geometry of :meth:`geometry`."""
+        cone, v = self.geometry(p, theta_i, theta_o, phi)
+        return longitudinal_scattering(v, cone, theta_o)
 
     def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
         return self._lobes(theta_i, theta_o, phi, evaluate=True)
@@ -251,22 +256,22 @@ class DEon2011(FixedPointSampling, FiberModel):
 
         out = {}
         if "R" in which:
-            s_r = self._M(0, theta_i, theta_o) * smooth_reflection_azimuth(phi, theta_d, f.eta)
+            s_r = self.longitudinal(0, theta_i, theta_o, phi) * smooth_reflection_azimuth(phi, theta_d, f.eta)
             out["R"] = [s_r] * n
         for p, name in ((1, "TT"), (2, "TRT"), (3, "TRRT")):
             if name in which:
-                m = self._M(p, theta_i, theta_o)
+                m = self.longitudinal(p, theta_i, theta_o, phi)
                 out[name] = [m * v for v in N[p]] if p in N else quadrature([p], [m])
         if "rest" in which:
             acc = [0.0] * n
             slow = [p for p in range(4, P + 1) if p not in N]
             for p in range(4, P + 1):
                 if p in N:
-                    m = self._M(p, theta_i, theta_o)
+                    m = self.longitudinal(p, theta_i, theta_o, phi)
                     acc = [dr.fma(m, v, a) for v, a in zip(N[p], acc)]
             if slow:
-                acc = [a + q for a, q in zip(acc, quadrature(slow, [self._M(p, theta_i, theta_o) for p in slow]))]
-            m_tail = self._M(P + 1, theta_i, theta_o) * dr.inv_two_pi
+                acc = [a + q for a, q in zip(acc, quadrature(slow, [self.longitudinal(p, theta_i, theta_o, phi) for p in slow]))]
+            m_tail = self.longitudinal(P + 1, theta_i, theta_o, phi) * dr.inv_two_pi
             out["rest"] = [dr.fma(m_tail, t, a) for t, a in zip(table.tail_at(cos_d), acc)]
         return out
 
@@ -281,18 +286,18 @@ class DEon2011(FixedPointSampling, FiberModel):
 
         out = {}
         # R: no azimuthal roughness (smooth R azimuth, MATH.md §1.5); no absorption.
-        s_r = self._M(0, theta_i, theta_o) * smooth_reflection_azimuth(phi, theta_d, eta)
+        s_r = self.longitudinal(0, theta_i, theta_o, phi) * smooth_reflection_azimuth(phi, theta_d, eta)
         dr.eval(s_r)
         out["R"] = [s_r] * n
         # TT, TRT, TRRT: M_p N_p (paper eqs. 4-5).
         for p, name in ((1, "TT"), (2, "TRT"), (3, "TRRT")):
-            m = self._M(p, theta_i, theta_o)
+            m = self.longitudinal(p, theta_i, theta_o, phi)
             dr.eval(m)
             out[name] = azimuthal_scattering_sum([(p, azimuthal_variance(p, beta), m)],
                                                  phi, theta_d, eta, mus, nodes)
         # rest: explicit orders 4..P plus the closed-form remainder p > P (uniform in phi).
-        ms = [self._M(p, theta_i, theta_o) for p in range(4, P + 1)]
-        m_tail = self._M(P + 1, theta_i, theta_o)
+        ms = [self.longitudinal(p, theta_i, theta_o, phi) for p in range(4, P + 1)]
+        m_tail = self.longitudinal(P + 1, theta_i, theta_o, phi)
         dr.eval(ms, m_tail)
         terms = [(p, azimuthal_variance(p, beta), m) for p, m in zip(range(4, P + 1), ms)]
         explicit = (azimuthal_scattering_sum(terms, phi, theta_d, eta, mus, nodes) if terms

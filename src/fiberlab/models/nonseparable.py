@@ -41,13 +41,8 @@ from .. import backend as _backend
 from ..errors import FiberlabError
 from ..frame import eta_perp
 from ..grid import LOBES
-from ..lobes.azimuthal import azimuthal_scattering_sum, smooth_reflection_azimuth
-from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.nusselt import _phi_tt_gamma, cone_angle, h_from_phi_tt, lobe_geometry, variance_derived
-from ..sampling.fixed_point import FixedPointSampling
-from .base import FiberModel
-from .deon2011 import azimuthal_variance
-from .deon2011 import DEon2011, lazy_eval
+from .deon2011 import DEon2011
 
 __all__ = ["NonSeparable", "WIDTHS", "V_MIN", "TT_NEWTON_STEPS"]
 
@@ -77,8 +72,12 @@ WIDTHS = ("derived", "printed")
 V_MIN = 1e-8
 
 
-class NonSeparable(FixedPointSampling, FiberModel):
-    """The paper's R, TT and TRT lobes plus d'Eon 2011 higher orders (module docstring)."""
+class NonSeparable(DEon2011):
+    """The paper's R, TT and TRT lobes plus d'Eon 2011 higher orders (module docstring).
+
+    Everything but the geometry of R, TT and TRT — N_p and its tables, the higher orders, eval,
+    image, sampling — is d'Eon 2011's, inherited: the lobes differ only through :meth:`geometry`.
+    """
 
     name = "nonsep"
     lobe_names = LOBES
@@ -87,27 +86,19 @@ class NonSeparable(FixedPointSampling, FiberModel):
                  azimuthal: str = "table", dtype: str = "float32", backend: str = "llvm"):
         if widths not in WIDTHS:
             raise FiberlabError(f"widths must be one of {WIDTHS}, got {widths!r}")
-        # the d'Eon 2011 model validates eta > 1, beta > 0, n_nodes, max_order and azimuthal for both
-        self.tail = DEon2011(fiber, n_nodes=n_nodes, max_order=max_order, azimuthal=azimuthal,
-                             dtype=dtype, backend=backend)
-        super().__init__(fiber, dtype=dtype, backend=backend)
+        super().__init__(fiber, n_nodes=n_nodes, max_order=max_order, azimuthal=azimuthal, dtype=dtype,
+                         backend=backend)
         self.widths = widths
-        self.n_nodes = self.tail.n_nodes
-        self.max_order = self.tail.max_order
-        self.azimuthal = self.tail.azimuthal
         self._tt_guess_arrays = {}
 
     def describe(self) -> dict:
-        return {"widths": self.widths, "n_nodes": self.n_nodes, "max_order": self.max_order,
-                "azimuthal": self.azimuthal}
-
-    @property
-    def table(self):
-        """The AzimuthalTable shared with the d'Eon tail (N_p, p = 1..max_order)."""
-        return self.tail.table
+        return {"widths": self.widths, **super().describe()}
 
     def geometry(self, p: int, theta_i, theta_o, phi):
-        """(theta_cone, v) of lobe p = 0, 1, 2 at (theta_i, theta_o, phi) (paper §2.3-2.5)."""
+        """(theta_cone, v) of lobe p = 0, 1, 2 at (theta_i, theta_o, phi) (paper §2.3-2.5); d'Eon
+        2011's constants for p >= 3."""
+        if p > 2:
+            return super().geometry(p, theta_i, theta_o, phi)
         f = self.fiber
         # R's width is linearised at alpha = 0 (the paper's §2.3), TT's and TRT's at the actual tilt:
         # what the simulator favours (docs/nonseparable.md). The derived geometry (TT's h(phi), via
@@ -126,7 +117,7 @@ class NonSeparable(FixedPointSampling, FiberModel):
         key = (Float, self.fiber.eta)
         g = self._tt_guess_arrays.get(key)
         if g is None:
-            g = Float(_tt_guess_table(float(self.fiber.eta), self.tail.backend).ravel())
+            g = Float(_tt_guess_table(float(self.fiber.eta), self.backend).ravel())
             dr.eval(g)
             self._tt_guess_arrays[key] = g
         return g
@@ -170,67 +161,3 @@ class NonSeparable(FixedPointSampling, FiberModel):
         cone = cone_angle(1, theta_i, h, f.alpha, f.eta)
         v = variance_derived(1, theta_i, h, f.alpha, f.eta, f.beta)
         return cone, dr.maximum(v, V_MIN)
-
-    def longitudinal(self, p: int, theta_i, theta_o, phi):
-        """M_p(v_p(phi), theta_cone,p(phi), theta_o), the non-separable longitudinal function."""
-        cone, v = self.geometry(p, theta_i, theta_o, phi)
-        return longitudinal_scattering(v, cone, theta_o)
-
-    def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
-        return self._lobes(theta_i, theta_o, phi, evaluate=True)
-
-    def eval(self, wi, wo) -> list:
-        """S(wi, wo) (as :meth:`FiberModel.eval`); the table path is one kernel."""
-        return lazy_eval(self, wi, wo)
-
-    def _lobes(self, theta_i, theta_o, phi, evaluate: bool) -> dict[str, list]:
-        if self.azimuthal == "table":
-            Float = self.Float
-            out = self._table_lobes(Float(theta_i), Float(theta_o), Float(phi))
-            if evaluate:
-                dr.eval(out)
-            return out
-        return self._quadrature_lobes(theta_i, theta_o, phi)
-
-    def _table_lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
-        f = self.fiber
-        n = len(f.mu_a)
-        theta_d = 0.5 * (theta_o - theta_i)
-        table = self.table
-        N = table.orders_at([p for p in (1, 2) if p in table.grids], phi, dr.cos(theta_d))
-        out = {}
-        s_r = self.longitudinal(0, theta_i, theta_o, phi) * smooth_reflection_azimuth(phi, theta_d, f.eta)
-        out["R"] = [s_r] * n
-        for p, name in ((1, "TT"), (2, "TRT")):
-            m = self.longitudinal(p, theta_i, theta_o, phi)
-            if p in N:
-                out[name] = [m * v for v in N[p]]
-            else:                                 # not tabulated (small beta): the h-quadrature
-                dr.eval(m)
-                out[name] = azimuthal_scattering_sum([(p, azimuthal_variance(p, f.beta), m)],
-                                                     phi, theta_d, f.eta, list(f.mu_a), self.n_nodes)
-        out.update(self.tail._table_lobes(theta_i, theta_o, phi, ("TRRT", "rest")))
-        return out
-
-    def _quadrature_lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
-        f = self.fiber
-        Float = self.Float
-        theta_i, theta_o, phi = Float(theta_i), Float(theta_o), Float(phi)
-        mus = list(f.mu_a)
-        theta_d = 0.5 * (theta_o - theta_i)
-        out = {}
-        # R (§2.3): no absorption, no azimuthal roughness
-        s_r = self.longitudinal(0, theta_i, theta_o, phi) * smooth_reflection_azimuth(phi, theta_d, f.eta)
-        dr.eval(s_r)
-        out["R"] = [s_r] * len(mus)
-        # TT (§2.4) and TRT (§2.5): M_p depends on phi (TT) but not on h, so it is the weight of the
-        # h-quadrature of N_p (paper eq. 4)
-        for p, name in ((1, "TT"), (2, "TRT")):
-            m = self.longitudinal(p, theta_i, theta_o, phi)
-            dr.eval(m)
-            out[name] = azimuthal_scattering_sum([(p, azimuthal_variance(p, f.beta), m)],
-                                                 phi, theta_d, f.eta, mus, self.n_nodes)
-        # TRRT and beyond: d'Eon 2011
-        tail = self.tail.lobes(theta_i, theta_o, phi)
-        out["TRRT"], out["rest"] = tail["TRRT"], tail["rest"]
-        return out

@@ -67,19 +67,10 @@ def orders(model) -> int:
     return int(model.max_order)
 
 
-def _tail_model(model):
-    return getattr(model, "tail", model)
-
-
 def lobe_geometry(model, p: int, theta_i, theta_o, phi):
-    """(θ_cone, v) of order p: nonsep's non-separable R/TT/TRT, d'Eon 2011's constants otherwise."""
-    if model.name == "nonsep" and p <= 2:
-        return model.geometry(p, theta_i, theta_o, phi)
-    from ..models.deon2011 import cone_shift
-
-    tail = _tail_model(model)
-    cone = -(theta_i - cone_shift(p) * model.fiber.alpha)
-    return cone + 0.0 * phi, tail.variance(p) + 0.0 * phi
+    """(θ_cone, v) of order p as the model defines it (nonsep: non-separable R/TT/TRT)."""
+    cone, v = model.geometry(p, theta_i, theta_o, phi)
+    return cone + 0.0 * phi, v + 0.0 * phi
 
 
 def azimuthal_variance(model, p: int) -> float:

@@ -56,7 +56,7 @@ class Tally:
     def add(self, paths, zero_absorption: bool = False) -> None:
         """Accumulate one batch of traced paths (tracer.trace_batch). ``zero_absorption`` tallies
         every μ channel as if L = 0 (for analog absorption, already applied by the tracer)."""
-        mod, F, U32, U64 = self.mod, self.mod.Float, self.mod.UInt32, self.mod.UInt64
+        mod, F, U64 = self.mod, self.mod.Float, self.mod.UInt64
         slot = paths.slot
         w, L = paths.w, (dr.zeros(F, dr.width(paths.w)) if zero_absorption else paths.L)
         n = dr.width(slot)
