@@ -15,7 +15,7 @@ from . import backend as _backend  # noqa: F401  (libLLVM selection before Dr.Ji
 from .errors import FiberlabError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="fiberlab: light scattering from fibers — simulate, model, compare, render.")
+                  help="fiberlab: light scattering from fibers — simulate, model, compare, sample.")
 console = Console(stderr=True)
 
 
@@ -125,11 +125,17 @@ def model(
     alpha_deg: float = typer.Option(0.0, "--alpha-deg"), mu_a: str = typer.Option("0", "--mu-a"),
     theta_i: float = typer.Option(0.5, "--theta-i"), resolution: str = typer.Option("400x100"),
     output: Path = typer.Option(..., "-o", "--output"), png: Optional[Path] = typer.Option(None),
+    widths: Optional[str] = typer.Option(None, help="nonsep only: derived (default) or printed"),
 ):
     """Evaluate an analytic model on the simulator's lat-long grid."""
     from . import models
 
-    m = models.get(name, fiber_from(eta, beta, alpha_deg, mu_a))
+    options = {}
+    if widths is not None:
+        if name != "nonsep":
+            raise FiberlabError("--widths applies to the nonsep model only")
+        options["widths"] = widths
+    m = models.get(name, fiber_from(eta, beta, alpha_deg, mu_a), **options)
     write_dataset(m.image(theta_i, resolution=parse_resolution(resolution)), output, png)
 
 
