@@ -18,6 +18,8 @@ of the same length (e.g. ``lambda w: w[0] ** 2`` for sin^2 theta_o).
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from contextlib import contextmanager
 
 import fiberlab  # noqa: F401  (selects libLLVM before drjit/mitsuba load)
@@ -110,7 +112,14 @@ def chi2_check(model, theta_i: float, sample_count: int = 1_000_000, res=(64, 12
                                    sample_dim=dims, sample_count=int(sample_count),
                                    res=n_theta, ires=int(ires), seed=int(seed))
         test.res = mi.ScalarVector2u(n_phi, n_theta)      # x = phi cells, y = cos(polar) = sin theta_o cells
-        passed = bool(test.run(significance_level=significance, test_count=test_count, quiet=True))
+        # on failure Mitsuba writes chi2_data.py into the working directory: keep it out of the tree
+        cwd = os.getcwd()
+        with tempfile.TemporaryDirectory() as tmp:
+            os.chdir(tmp)
+            try:
+                passed = bool(test.run(significance_level=significance, test_count=test_count, quiet=True))
+            finally:
+                os.chdir(cwd)
         # Mitsuba's y coordinate is -z = -sin theta_o: flip rows so that row 0 is theta_o = -pi/2
         hist = np.asarray(test.histogram, dtype=np.float64).reshape(n_theta, n_phi)[::-1]
         pdf = np.asarray(test.pdf, dtype=np.float64).reshape(n_theta, n_phi)[::-1]
