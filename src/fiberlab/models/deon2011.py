@@ -103,6 +103,16 @@ def azimuthal_variance(p: int, beta: float) -> float:
     return 0.5 * beta * beta if p == 1 else 2.0 * beta * beta
 
 
+def _int_in_range(name: str, value, lo: int, hi: int, why: str = "") -> int:
+    try:
+        v = int(value)
+    except (TypeError, ValueError):
+        raise FiberlabError(f"{name} must be an integer, got {value!r}") from None
+    if not lo <= v <= hi:
+        raise FiberlabError(f"{name} must be in [{lo}, {hi}] {why}".rstrip() + f", got {v}")
+    return v
+
+
 class DEon2011(FixedPointSampling, FiberModel):
     """Separable d'Eon 2011 fiber model with explicit orders (module docstring for parameters).
 
@@ -131,23 +141,9 @@ class DEon2011(FixedPointSampling, FiberModel):
             raise FiberlabError(
                 f"deon2011 needs beta > 0 (its lobe widths are proportional to beta; got beta = {f.beta}); "
                 "use a small positive roughness such as 1e-3")
-        try:
-            n_nodes = int(n_nodes)
-        except (TypeError, ValueError):
-            raise FiberlabError(f"n_nodes must be an integer, got {n_nodes!r}") from None
-        if not 2 <= n_nodes <= 2000:
-            raise FiberlabError(f"n_nodes must be in [2, 2000], got {n_nodes}")
-        self.n_nodes = n_nodes
-        if max_order is None:
-            max_order = self._auto_max_order()
-        else:
-            try:
-                max_order = int(max_order)
-            except (TypeError, ValueError):
-                raise FiberlabError(f"max_order must be an integer or None, got {max_order!r}") from None
-            if not 3 <= max_order <= 500:
-                raise FiberlabError(f"max_order must be in [3, 500] (R..TRRT are explicit), got {max_order}")
-        self.max_order = max_order
+        self.n_nodes = _int_in_range("n_nodes", n_nodes, 2, 2000)
+        self.max_order = (self._auto_max_order() if max_order is None
+                          else _int_in_range("max_order", max_order, 3, 500, "(R..TRRT are explicit)"))
 
     # -- parameters ---------------------------------------------------------------------------------
     def variance(self, p: int) -> float:

@@ -32,7 +32,7 @@ import math
 import drjit as dr
 
 from ..errors import FiberlabError
-from ..frame import angles, direction, eta_perp
+from ..frame import angles, direction, eta_perp, wrap_pi
 from ..lobes.azimuthal import attenuation, attenuation_residual, azimuthal_shift
 from ..lobes.longitudinal import longitudinal_scattering, sample_longitudinal
 from ..special import gauss_legendre, wrapped_gaussian
@@ -116,7 +116,7 @@ def _azimuth(model, p: int, P: int, h, theta_d, g, u_tail):
     phi = azimuthal_shift(p, h, eta_p)
     if p > 0:
         phi = phi + math.sqrt(azimuthal_variance(model, p)) * g
-    return phi - dr.two_pi * dr.floor((phi + dr.pi) * dr.inv_two_pi)
+    return wrap_pi(phi)
 
 
 def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "eval", tolerance: float | None = None,
@@ -210,7 +210,7 @@ def pdf(model, wi, wo):
     theta_i, phi_i = angles(Float(wi[0]), Float(wi[1]), Float(wi[2]))
     theta_o, phi_o = angles(Float(wo[0]), Float(wo[1]), Float(wo[2]))
     phi = phi_o - phi_i
-    phi = phi - dr.two_pi * dr.floor((phi + dr.pi) * dr.inv_two_pi)
+    phi = wrap_pi(phi)
     P = orders(model)
     f = model.fiber
     theta_d = 0.5 * (theta_o - theta_i)

@@ -32,6 +32,7 @@ Outputs per path (in ray order): its tally slot (histogram bin or loss cause), w
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import drjit as dr
@@ -62,33 +63,18 @@ class Layout:
     def n_slots(self) -> int:
         return self.n_bins + len(LOSS_CAUSES)
 
-    def loss_slot(self, cause: str) -> int:
-        return self.n_bins + LOSS_CAUSES.index(cause)
-
 
 class _Params:
     """Trace parameters as opaque JIT variables: changing them does not recompile the kernel."""
 
     def __init__(self, mod, theta_i, eta, beta, alpha):
         F = mod.Float
-        self.sin_ti = dr.opaque(F, float(_sin(theta_i)))
-        self.cos_ti = dr.opaque(F, float(_cos(theta_i)))
+        self.sin_ti = dr.opaque(F, float(math.sin(theta_i)))
+        self.cos_ti = dr.opaque(F, float(math.cos(theta_i)))
         self.eta = dr.opaque(F, float(eta))
         self.beta = dr.opaque(F, float(beta))
-        self.sin_a = dr.opaque(F, float(_sin(alpha)))
-        self.cos_a = dr.opaque(F, float(_cos(alpha)))
-
-
-def _sin(x):
-    import math
-
-    return math.sin(x)
-
-
-def _cos(x):
-    import math
-
-    return math.cos(x)
+        self.sin_a = dr.opaque(F, float(math.sin(alpha)))
+        self.cos_a = dr.opaque(F, float(math.cos(alpha)))
 
 
 def _dot(ax, ay, az, bx, by, bz):
@@ -186,7 +172,7 @@ def _interact_loop(mod, prm: _Params, lay: Layout, max_iter: int, analog_mu,
         npz = pz + t * oz
         rn = dr.rsqrt(dr.maximum(npy * npy + npz * npz, 1e-30))
         new_seg = seg + 1
-        absorbed = stays & False
+        absorbed = dr.zeros(mod.Bool, dr.width(stays))
         if analog_mu is not None:
             # analog absorption (for validating the exp(-mu L) reweighting): the photon is absorbed
             # on this segment with probability 1 - exp(-mu t)
