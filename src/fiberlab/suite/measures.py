@@ -1,0 +1,116 @@
+"""How far one lat-long scattering image is from another: the suite's error measures.
+
+Every comparison in the validation suite — a model against the simulator, or one half of a
+simulation against the other half (the Monte Carlo noise floor) — goes through
+:func:`measure_images`, so the model errors and their noise floors are the same numbers computed
+the same way.
+
+Measures, per lobe and for the sum of all lobes ("total"), for images S (1/sr) on the simulator's
+grid (theta_o rows, phi columns; bin solid angle dΩ):
+
+==================  =========================================================================
+``rel_l1``          Σ|S_test − S_ref| dΩ / Σ S_ref dΩ
+``rmse``            sqrt(Σ (S_test − S_ref)² dΩ / 4π)                              [1/sr]
+``energy_error``    Σ S_test dΩ − Σ S_ref dΩ  (signed, fraction of incident power)
+``peak_error``      θo of the peak of the longitudinal profile, test − ref          [rad]
+``width_error``     power-weighted standard deviation of θo, test − ref             [rad]
+==================  =========================================================================
+
+The longitudinal profile is the lobe's power per θo row, Σ_φ S dΩ; its peak is the row maximum
+refined by a parabola through the neighbouring rows (a sub-bin estimate that is stable under noise).
+
+Noise floors: with S_a, S_b two independent halves of a simulation, the full simulation's error
+against the truth is distributed like (S_a − S_b)/2, so :func:`noise_floor` returns
+|measure(S_a, S_b)| / 2.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from ..grid import LOBES, LatLong
+
+MEASURES = ("rel_l1", "rmse", "energy_error", "peak_error", "width_error")
+#: the lobes of grid.LOBES followed by their sum
+LOBES_TOTAL = tuple(LOBES) + ("total",)
+
+
+def _with_total(S: np.ndarray) -> np.ndarray:
+    """(..., lobe, theta, phi) → (..., lobe + 1, theta, phi) with the lobe sum appended."""
+    return np.concatenate([S, S.sum(axis=-3, keepdims=True)], axis=-3)
+
+
+def longitudinal_profile(S: np.ndarray, grid: LatLong) -> np.ndarray:
+    """Power per θo row, Σ_φ S dΩ: (..., theta, phi) → (..., theta)."""
+    return (S * grid.solid_angle[:, None]).sum(axis=-1)
+
+
+def profile_peak(profile: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """θo of each profile's maximum, refined by a parabola through the neighbouring rows.
+    NaN where a profile has no power."""
+    prof = np.asarray(profile, dtype=np.float64)
+    n = prof.shape[-1]
+    k = np.argmax(prof, axis=-1)
+    km, kp = np.clip(k - 1, 0, n - 1), np.clip(k + 1, 0, n - 1)
+    take = lambda idx: np.take_along_axis(prof, idx[..., None], axis=-1)[..., 0]  # noqa: E731
+    y0, ym, yp = take(k), take(km), take(kp)
+    denom = ym - 2 * y0 + yp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shift = np.where((denom < 0) & (k > 0) & (k < n - 1), 0.5 * (ym - yp) / denom, 0.0)
+    dtheta = theta[1] - theta[0]
+    peak = theta[k] + np.clip(shift, -0.5, 0.5) * dtheta
+    return np.where(prof.max(axis=-1) > 0, peak, np.nan)
+
+
+def profile_width(profile: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Power-weighted standard deviation of θo; NaN where a profile has no power."""
+    prof = np.maximum(np.asarray(profile, dtype=np.float64), 0.0)
+    total = prof.sum(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean = (prof * theta).sum(axis=-1) / total
+        var = (prof * (theta - mean[..., None]) ** 2).sum(axis=-1) / total
+    return np.where(total > 0, np.sqrt(np.maximum(var, 0.0)), np.nan)
+
+
+def measure_images(S_test: np.ndarray, S_ref: np.ndarray, grid: LatLong | None = None) -> np.ndarray:
+    """All measures of ``S_test`` against ``S_ref``.
+
+    Both arrays: (..., lobe, theta_o, phi) with the lobes of grid.LOBES (any leading axes, e.g.
+    mu_a). Returns (measure, ..., lobe + total) in the order of MEASURES and LOBES_TOTAL; entries
+    where the reference has no power in a lobe are NaN for rel_l1, peak and width.
+    """
+    S_test = np.asarray(S_test, dtype=np.float64)
+    S_ref = np.asarray(S_ref, dtype=np.float64)
+    if S_test.shape != S_ref.shape:
+        raise ValueError(f"image shapes differ: {S_test.shape} vs {S_ref.shape}")
+    if grid is None:
+        grid = LatLong(S_ref.shape[-1], S_ref.shape[-2])
+    T, R = _with_total(S_test), _with_total(S_ref)
+    dO = grid.solid_angle[:, None]
+    e_test = (T * dO).sum(axis=(-2, -1))
+    e_ref = (R * dO).sum(axis=(-2, -1))
+    diff = T - R
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel_l1 = np.where(e_ref > 0, (np.abs(diff) * dO).sum(axis=(-2, -1)) / e_ref, np.nan)
+    rmse = np.sqrt((diff ** 2 * dO).sum(axis=(-2, -1)) / (4 * np.pi))
+    pt, pr = longitudinal_profile(T, grid), longitudinal_profile(R, grid)
+    theta = grid.theta
+    peak = profile_peak(pt, theta) - profile_peak(pr, theta)
+    width = profile_width(pt, theta) - profile_width(pr, theta)
+    return np.stack([rel_l1, rmse, e_test - e_ref, peak, width])
+
+
+def noise_floor(S_a: np.ndarray, S_b: np.ndarray, grid: LatLong | None = None) -> np.ndarray:
+    """Monte Carlo noise floor of the mean of two independent half-simulations, per measure:
+    |measure(S_a, S_b)| / 2, shaped like :func:`measure_images`."""
+    return np.abs(measure_images(S_a, S_b, grid)) / 2
+
+
+def combine_halves(S_a: np.ndarray, S_b: np.ndarray, rays_a: int, rays_b: int) -> np.ndarray:
+    """The full simulation from its two halves (a ray-weighted mean)."""
+    return (np.asarray(S_a) * rays_a + np.asarray(S_b) * rays_b) / (rays_a + rays_b)
+
+
+__all__: Sequence[str] = ("MEASURES", "LOBES_TOTAL", "measure_images", "noise_floor", "combine_halves",
+                          "longitudinal_profile", "profile_peak", "profile_width")
