@@ -164,7 +164,7 @@ def _node_constants(n_nodes, jt):
     return [(dr.opaque(jt, float(a)), dr.opaque(jt, float(b))) for a, b in zip(x, w)]
 
 
-def azimuthal_scattering_sum(terms, phi, theta_d, eta, mu_a=0.0, n_nodes: int = 70):
+def azimuthal_scattering_sum(terms, phi, theta_d, eta, mu_a=0.0, n_nodes: int = 70, node_weights=None):
     """sum over ``terms`` of weight_p * N_p(phi), with one pass over the Gauss-Legendre nodes.
 
     ``terms`` is a sequence of (p, v_n, weight): order p >= 1, the variance v_n of its wrapped
@@ -172,12 +172,19 @@ def azimuthal_scattering_sum(terms, phi, theta_d, eta, mu_a=0.0, n_nodes: int = 
     the order's longitudinal function M_p). N_p as in :func:`azimuthal_scattering` (paper eq. 4).
     F, T, gamma_i and gamma_t are computed once per node and shared by all terms and channels.
     Returns one Float, or a list of Floats when ``mu_a`` is a list/tuple.
+
+    ``node_weights`` (numpy, shape (channels, n_nodes, p_max)) replaces A(p, h_k) by given numbers
+    per channel, node and order: the same mixture of Gaussians with other weights, e.g. the
+    sampler's lobe probabilities P(p | h_k), whose mixture is the sampler's azimuthal density
+    (``mu_a`` then only labels the channels).
     """
     terms = [(int(p), v, w) for p, v, w in terms]
     if any(p < 1 for p, _, _ in terms):
         raise ValueError("azimuthal_scattering_sum handles orders p >= 1; use smooth_reflection_azimuth for R")
     mus, is_list = _channels(mu_a)
     p_max = max((p for p, _, _ in terms), default=1)
+    if node_weights is not None and node_weights.shape[:2] != (len(mus), int(n_nodes)):
+        raise ValueError(f"node_weights must have shape ({len(mus)}, {n_nodes}, p_max), got {node_weights.shape}")
     jt = _jit_type(phi, theta_d, *mus, *[w for _, _, w in terms])
     eta_p = eta_perp(eta, theta_d)
     cos_d = dr.cos(theta_d)
@@ -186,15 +193,20 @@ def azimuthal_scattering_sum(terms, phi, theta_d, eta, mu_a=0.0, n_nodes: int = 
     if jt is not None:
         dr.eval(eta_p, cos_d, inv_cos_tt)
     acc = [0.0 for _ in mus]
-    for h, wq in _node_constants(n_nodes, jt):
+    for k, (h, wq) in enumerate(_node_constants(n_nodes, jt)):
         sin_gt = dr.clip(h / eta_p, -1.0, 1.0)
         cos_gt = dr.sqrt(dr.maximum(1.0 - sin_gt * sin_gt, 0.0))
         g_t = dr.asin(sin_gt)
         g_i = dr.asin(h)
-        F = fresnel_dielectric(cos_d * dr.sqrt(dr.maximum(1.0 - h * h, 0.0)), eta)
-        chord = 2.0 * cos_gt * inv_cos_tt                 # internal_path_length at this node
-        Ts = [dr.exp(-m * chord) for m in mus]
-        A = _attenuation_orders(p_max, F, Ts)               # A[c][p - 1] = A(p, h), p = 1..p_max
+        if node_weights is None:
+            F = fresnel_dielectric(cos_d * dr.sqrt(dr.maximum(1.0 - h * h, 0.0)), eta)
+            chord = 2.0 * cos_gt * inv_cos_tt                 # internal_path_length at this node
+            Ts = [dr.exp(-m * chord) for m in mus]
+            A = _attenuation_orders(p_max, F, Ts)               # A[c][p - 1] = A(p, h), p = 1..p_max
+        else:
+            # opaque, so that every node traces the same kernel (compiled once)
+            const = (lambda x: dr.opaque(jt, float(x))) if jt is not None else float
+            A = [[const(x) for x in node_weights[c, k, :p_max]] for c in range(len(mus))]
         for p, v_n, weight in terms:
             D = wrapped_gaussian(phi - ((2.0 * p) * g_t - 2.0 * g_i + p * dr.pi), v_n)   # eq. 3, 4
             wD = wq * D if weight is None else wq * weight * D

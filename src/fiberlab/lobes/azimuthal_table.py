@@ -146,11 +146,14 @@ class AzimuthalTable:
 
     def __init__(self, eta: float, terms: Sequence[tuple[int, float]], mu_a: Sequence[float],
                  n_nodes: int = 70, tail_order: int | None = None, resolution=None,
-                 interpolation: str | None = None, backend: str = "llvm"):
+                 interpolation: str | None = None, backend: str = "llvm", node_weights=None):
         t0 = time.perf_counter()
         self.eta = float(eta)
         self.terms = sorted((int(p), float(v)) for p, v in terms)
         self.mu_a = tuple(float(m) for m in mu_a)
+        #: None (N_p: weights A(p, h_k)) or the per-(channel, node, order) weights of the mixture
+        #: (azimuthal_scattering_sum's ``node_weights``; the sampler's pdf table)
+        self.node_weights = None if node_weights is None else np.asarray(node_weights, dtype=np.float64)
         self.n_nodes = int(n_nodes)
         self.tail_order = None if tail_order is None else int(tail_order)
         self.backend = backend
@@ -174,7 +177,7 @@ class AzimuthalTable:
             c = _cos_of_row(np.linspace(0.0, 1.0, n_cos))
             C, X = np.meshgrid(c, x, indexing="ij")
             vals = azimuthal_scattering_sum([(p, v, None)], F64(X.ravel()), F64(np.arccos(C.ravel())),
-                                            self.eta, list(self.mu_a), self.n_nodes)
+                                            self.eta, list(self.mu_a), self.n_nodes, self.node_weights)
             for ch in range(len(self.mu_a)):
                 a = np.asarray(vals[ch], dtype=np.float64).reshape(n_cos, n_phi)
                 # ghost rows (s = -ds and 1 + ds) by quadratic extrapolation, for Catmull-Rom
@@ -260,8 +263,11 @@ class AzimuthalTable:
                 self._arrays[key] = (data, tail, single, offsets)
             return self._arrays[key]
 
-    def orders_at(self, orders: Sequence[int], phi, cos_d) -> dict[int, list]:
-        """{p: [N_p(phi, cos_d) per channel]} for tabulated orders ``orders`` (one kernel, no eval)."""
+    def orders_at(self, orders: Sequence[int], phi, cos_d, channel=None) -> dict[int, list]:
+        """{p: [N_p(phi, cos_d) per channel]} for tabulated orders ``orders`` (one kernel, no eval).
+
+        ``channel``: None (every channel) or a UInt32 array choosing one channel per lane; then
+        {p: [value]}."""
         Float = type(phi)
         UInt = dr.uint32_array_t(Float)
         data, _, packed, offsets = self._device(Float)
@@ -292,8 +298,8 @@ class AzimuthalTable:
             base = k * row + j
             size = (n_cos + 2) * row
             chans = []
-            for ch in range(n_mu):
-                idx = base + (offsets[p] + ch * size)
+            for ch in (range(n_mu) if channel is None else (None,)):
+                idx = base + (offsets[p] + (channel * size if ch is None else ch * size))
                 acc = 0.0
                 for m in range(len(w)):
                     if packed:
@@ -342,7 +348,7 @@ def table_errors(table: AzimuthalTable, orders: Sequence[int], theta_d, oversamp
     phi, th = F64(X.ravel()), F64(T.ravel())
     vn = dict(table.terms)
     ref = azimuthal_scattering_sum([(p, vn[p], None) for p in orders], phi, th, table.eta,
-                                   list(table.mu_a), table.n_nodes)
+                                   list(table.mu_a), table.n_nodes, table.node_weights)
     got = table.orders_at(list(orders), phi, dr.cos(th))
     l1, mx, en = [], [], []
     for ch in range(len(table.mu_a)):
@@ -363,19 +369,24 @@ _CACHE_SIZE = 16
 
 
 def get_table(eta, terms, mu_a, n_nodes=70, tail_order=None, resolution=None, interpolation=None,
-              backend="llvm") -> AzimuthalTable:
+              backend="llvm", node_weights=None) -> AzimuthalTable:
     """An :class:`AzimuthalTable`, built once per distinct argument set (small LRU cache), so that
     models of the same material (nonsep and its d'Eon tail, repeated constructions) share it."""
+    weights_key = None
+    if node_weights is not None:
+        node_weights = np.ascontiguousarray(node_weights, dtype=np.float64)
+        weights_key = (node_weights.shape, node_weights.tobytes())
     key = (float(eta), tuple(sorted((int(p), float(v)) for p, v in terms)), tuple(float(m) for m in mu_a),
            int(n_nodes), tail_order, None if resolution is None else tuple(sorted(resolution.items())),
-           interpolation, backend)
+           interpolation, backend, weights_key)
     with _CACHE_LOCK:
         table = _CACHE.pop(key, None)
         if table is not None:
             _CACHE[key] = table                   # most recently used last
             return table
     table = AzimuthalTable(eta, terms, mu_a, n_nodes=n_nodes, tail_order=tail_order,
-                           resolution=resolution, interpolation=interpolation, backend=backend)
+                           resolution=resolution, interpolation=interpolation, backend=backend,
+                           node_weights=node_weights)
     with _CACHE_LOCK:
         _CACHE[key] = table
         while len(_CACHE) > _CACHE_SIZE:

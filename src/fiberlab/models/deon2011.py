@@ -76,10 +76,7 @@ def lazy_eval(model, wi, wo) -> list:
     frame): :meth:`FiberModel.eval` without evaluating each lobe on its own."""
     ti, pi_ = angles(wi[0], wi[1], wi[2])
     to, po = angles(wo[0], wo[1], wo[2])
-    total = None
-    for chans in model._lobes(ti, to, po - pi_, evaluate=False).values():
-        total = list(chans) if total is None else [a + b for a, b in zip(total, chans)]
-    return total
+    return DEon2011._sum_lobes(model._lobes(ti, to, po - pi_, evaluate=False))
 
 
 def longitudinal_std(p: int, eta: float, beta: float) -> float:
@@ -230,10 +227,26 @@ class DEon2011(FixedPointSampling, FiberModel):
             return out
         return self._quadrature_lobes(theta_i, theta_o, phi)
 
-    def _table_lobes(self, theta_i, theta_o, phi, which) -> dict[str, list]:
+    def eval_with_longitudinals(self, theta_i, theta_o, phi, ms) -> list:
+        """S per channel from given longitudinal functions ``ms`` = [M_0 .. M_{P+1}] at these
+        angles (the sampler computes them once for the pdf and the weight)."""
+        if self.azimuthal != "table":
+            return self._sum_lobes(self._quadrature_lobes(theta_i, theta_o, phi))
+        return self._sum_lobes(self._table_lobes(theta_i, theta_o, phi, self.lobe_names, ms))
+
+    @staticmethod
+    def _sum_lobes(per_lobe) -> list:
+        total = None
+        for chans in per_lobe.values():
+            total = list(chans) if total is None else [a + b for a, b in zip(total, chans)]
+        return total
+
+    def _table_lobes(self, theta_i, theta_o, phi, which, ms=None) -> dict[str, list]:
         """The lobes in ``which``, every N_p read from :attr:`table` (no dr.eval: one kernel), except
-        the orders the table leaves to the quadrature (small beta: ``table.quadrature_orders``)."""
+        the orders the table leaves to the quadrature (small beta: ``table.quadrature_orders``).
+        ``ms``: precomputed [M_0 .. M_{P+1}] (else computed here)."""
         f = self.fiber
+        M = (lambda p: ms[p]) if ms is not None else (lambda p: self.longitudinal(p, theta_i, theta_o, phi))
         mus = list(f.mu_a)
         n = len(mus)
         P = self.max_order
@@ -252,22 +265,22 @@ class DEon2011(FixedPointSampling, FiberModel):
 
         out = {}
         if "R" in which:
-            s_r = self.longitudinal(0, theta_i, theta_o, phi) * smooth_reflection_azimuth(phi, theta_d, f.eta)
+            s_r = M(0) * smooth_reflection_azimuth(phi, theta_d, f.eta)
             out["R"] = [s_r] * n
         for p, name in ((1, "TT"), (2, "TRT"), (3, "TRRT")):
             if name in which:
-                m = self.longitudinal(p, theta_i, theta_o, phi)
+                m = M(p)
                 out[name] = [m * v for v in N[p]] if p in N else quadrature([p], [m])
         if "rest" in which:
             acc = [0.0] * n
             slow = [p for p in range(4, P + 1) if p not in N]
             for p in range(4, P + 1):
                 if p in N:
-                    m = self.longitudinal(p, theta_i, theta_o, phi)
+                    m = M(p)
                     acc = [dr.fma(m, v, a) for v, a in zip(N[p], acc)]
             if slow:
-                acc = [a + q for a, q in zip(acc, quadrature(slow, [self.longitudinal(p, theta_i, theta_o, phi) for p in slow]))]
-            m_tail = self.longitudinal(P + 1, theta_i, theta_o, phi) * dr.inv_two_pi
+                acc = [a + q for a, q in zip(acc, quadrature(slow, [M(p) for p in slow]))]
+            m_tail = M(P + 1) * dr.inv_two_pi
             out["rest"] = [dr.fma(m_tail, t, a) for t, a in zip(table.tail_at(cos_d), acc)]
         return out
 

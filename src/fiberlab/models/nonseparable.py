@@ -82,6 +82,14 @@ class NonSeparable(DEon2011):
     name = "nonsep"
     lobe_names = LOBES
 
+    @property
+    def iterated_orders(self) -> tuple:
+        """Orders whose (theta_cone, v) change during the sampler's fixed-point iteration. Derived
+        widths take the geometry at theta_o = -theta_i, so only TT (whose phi moves with theta_d
+        through eta') is iterated; R's phi = -2 asin h and TRT's h = 0 fix theirs. The printed widths
+        depend on theta_d: R, TT and TRT are iterated."""
+        return (1,) if self.widths == "derived" else (0, 1, 2)
+
     def __init__(self, fiber, *, widths: str = "derived", n_nodes: int = 70, max_order: int | None = None,
                  azimuthal: str = "table", dtype: str = "float32", backend: str = "llvm"):
         if widths not in WIDTHS:

@@ -30,18 +30,22 @@ from __future__ import annotations
 import math
 
 import drjit as dr
+import numpy as np
 
 from ..errors import FiberlabError
 from ..frame import angles, direction, eta_perp, wrap_pi
 from ..lobes.azimuthal import attenuation, attenuation_residual, azimuthal_shift
-from ..lobes.longitudinal import longitudinal_scattering, sample_longitudinal
+from ..lobes.longitudinal import sample_longitudinal
 from ..special import gauss_legendre, wrapped_gaussian
 
-__all__ = ["SAMPLE_DIMENSIONS", "DEFAULT_ITERATIONS", "FixedPointSampling", "sample", "pdf", "orders"]
+__all__ = ["SAMPLE_DIMENSIONS", "DEFAULT_ITERATIONS", "PROXY_LEVELS", "FixedPointSampling", "sample", "pdf",
+           "eval_and_pdf", "orders", "proxy_level", "pdf_tables"]
 
 SAMPLE_DIMENSIONS = 6
-#: fixed iteration count (the paper's Fig. 7 uses 6)
+#: iteration cap (the paper's Fig. 7 uses a fixed 6)
 DEFAULT_ITERATIONS = 6
+#: a lane stops once an update moves θ_r by less than this (radians; a lat-long bin is 0.031)
+DEFAULT_TOLERANCE = 1e-5
 WEIGHTS = ("eval", "paper")
 
 
@@ -50,11 +54,11 @@ class FixedPointSampling:
 
     sample_dimensions = SAMPLE_DIMENSIONS
 
-    def sample(self, wi, u, iterations: int | None = None, weights: str = "eval"):
-        """The fixed-point sampler (module docstring); ``iterations`` defaults to 6 (paper Fig. 7),
-        one is exact for separable lobes (deon2011: d'Eon et al. 2013)."""
+    def sample(self, wi, u, iterations: int | None = None, weights: str = "eval", stop: bool = True):
+        """The fixed-point sampler (module docstring); ``iterations`` caps the updates (default 6,
+        paper Fig. 7), one is exact for separable lobes (deon2011: d'Eon et al. 2013)."""
         return sample(self, wi, u, iterations=DEFAULT_ITERATIONS if iterations is None else iterations,
-                      weights=weights)
+                      weights=weights, stop=stop)
 
     def pdf(self, wi, wo):
         return pdf(self, wi, wo)
@@ -80,6 +84,30 @@ def azimuthal_variance(model, p: int) -> float:
 
 
 # --- the lobe proxy P(p | h) -------------------------------------------------------------------------
+#
+# The proxy is the attenuation at theta_d = -theta_i (the exit angle is not known when p is chosen).
+# It is taken at |theta_i| rounded to the nearest of PROXY_LEVELS: the proxy only steers samples
+# (any positive proxy is unbiased with eval weights), and with finitely many proxy angles the pdf's
+# azimuthal factor 1/2 sum_k w_k P(p | h_k) D_p(phi - Phi(p, h_k; theta_d)) is, per level, a
+# function of (phi, theta_d) alone, tabulated like N_p (lobes/azimuthal_table.py).
+
+#: |theta_i| values at which the proxy is evaluated (radians; nearest level is used)
+PROXY_LEVELS = (0.0, 0.3, 0.6, 0.85, 1.05, 1.2, 1.35, 1.5)
+
+
+def proxy_level(theta_i):
+    """(level index q as UInt32, proxy angle sign(theta_i) * PROXY_LEVELS[q]) for each lane."""
+    Float = type(theta_i)
+    UInt = dr.uint32_array_t(Float)
+    a = dr.abs(theta_i)
+    q = dr.zeros(UInt, dr.width(theta_i))
+    level = Float(PROXY_LEVELS[0]) + 0.0 * a
+    for k in range(1, len(PROXY_LEVELS)):
+        above = a >= 0.5 * (PROXY_LEVELS[k - 1] + PROXY_LEVELS[k])
+        q = dr.select(above, k, q)
+        level = dr.select(above, PROXY_LEVELS[k], level)
+    return q, dr.copysign(level, theta_i)
+
 
 def _proxy_weights(model, h, theta_i):
     """[Ā_0, ..., Ā_P, Ā_tail] at offset h, θ_d = -θ_i (channel means)."""
@@ -98,6 +126,7 @@ def _proxy_weights(model, h, theta_i):
 
 
 def _lobe_probabilities(model, h, theta_i):
+    """P(p | h) for p = 0 .. P + 1 (the last: the closed-form tail) at the proxy angle theta_i."""
     w = _proxy_weights(model, h, theta_i)
     total = w[0]
     for x in w[1:]:
@@ -106,25 +135,91 @@ def _lobe_probabilities(model, h, theta_i):
     return [x * inv for x in w]
 
 
+#: nodes of the proxy's piecewise-linear table in h (per level and order)
+PROXY_NODES = 513
+
+
+class PdfTables:
+    """What the sampler and its pdf read, per model and proxy level q:
+
+    * the proxy P(p | h; q) for p = 0 .. P + 1, piecewise linear in h on PROXY_NODES nodes (the
+      proxy IS this interpolant; it is only a sampling density, so nothing is approximated);
+    * Q_p(phi, theta_d; q) = 1/2 sum_k w_k P(p | h_k; q) D_p(phi - Phi(p, h_k; theta_d)) for
+      p = 1..P (:class:`~fiberlab.lobes.azimuthal_table.AzimuthalTable` with the levels as channels
+      and node weights P(p | h_k; q));
+    * the tail's 1/2 sum_k w_k P(P + 1 | h_k; q) (its azimuth is uniform).
+    """
+
+    def __init__(self, model):
+        from ..lobes.azimuthal_table import get_table
+
+        P = orders(model)
+        x, w = gauss_legendre(model.n_nodes)
+        F64 = model.mod.Float64
+        K = len(PROXY_LEVELS)
+        grid = np.linspace(-1.0, 1.0, PROXY_NODES)
+        H = F64(np.tile(grid, K))
+        T = F64(np.repeat(np.asarray(PROXY_LEVELS, dtype=np.float64), PROXY_NODES))
+        proxy = np.stack([np.asarray(pr, dtype=np.float64).reshape(K, PROXY_NODES)
+                          for pr in _lobe_probabilities(model, H, T)], axis=1)    # (K, P + 2, nodes)
+        Float = model.Float
+        self.proxy = Float(proxy.astype(np.float32 if Float is model.mod.Float else np.float64).ravel())
+        # the interpolant at the quadrature nodes, as the sampler (which reads the same table) draws
+        probs = np.stack([[np.interp(x, grid, proxy[q, p]) for p in range(P + 2)] for q in range(K)],
+                         axis=0).transpose(0, 2, 1)                                 # (K, n, P + 2)
+        #: P(p | h_k; q) for p = 1 .. P, shape (K, n_nodes, P)
+        self.node_weights = np.ascontiguousarray(probs[:, :, 1:P + 1])
+        terms = [(p, azimuthal_variance(model, p)) for p in range(1, P + 1)]
+        self.table = get_table(model.fiber.eta, terms, tuple(float(a) for a in PROXY_LEVELS),
+                               n_nodes=model.n_nodes, backend=model.backend, node_weights=self.node_weights)
+        tail = 0.5 * (probs[:, :, P + 1] * np.asarray(w, dtype=np.float64)[None, :]).sum(axis=1)
+        self.tail = Float(tail)
+        self.weights = Float(self.node_weights.ravel())          # for orders left to the quadrature
+        dr.eval(self.proxy, self.tail, self.weights)
+        self.P, self.n_nodes = P, len(x)
+
+    def probabilities(self, h, q) -> list:
+        """[P(p | h; q) for p = 0 .. P + 1] (the proxy table, linear in h)."""
+        Float = type(h)
+        UInt = dr.uint32_array_t(Float)
+        t = (dr.clip(h, -1.0, 1.0) + 1.0) * (0.5 * (PROXY_NODES - 1))
+        j = dr.clip(dr.floor(t), 0.0, PROXY_NODES - 2.0)
+        f = t - j
+        base = q * ((self.P + 2) * PROXY_NODES) + UInt(j)
+        out = []
+        for p in range(self.P + 2):
+            a = dr.gather(Float, self.proxy, base + p * PROXY_NODES)
+            b = dr.gather(Float, self.proxy, base + (p * PROXY_NODES + 1))
+            out.append(dr.fma(f, b - a, a))
+        return out
+
+
+def pdf_tables(model) -> PdfTables:
+    """The model's :class:`PdfTables`, built on first use."""
+    t = getattr(model, "_pdf_tables", None)
+    if t is None:
+        t = model._pdf_tables = PdfTables(model)
+    return t
+
+
+def _evaluate(*args):
+    """dr.eval outside symbolic regions (wavefront mode: one kernel per step keeps kernels small);
+    inside a recorded loop or call (a Mitsuba plugin) the whole computation is one kernel."""
+    if not dr.flag(dr.JitFlag.SymbolicScope):
+        dr.eval(*args)
+
+
 # --- sampling ------------------------------------------------------------------------------------------
 
-def _azimuth(model, p: int, P: int, h, theta_d, g, u_tail):
-    """φ for order p at offset h and θ_d (wrapped Gaussian offset g; tail uniform)."""
-    if p == P + 1:
-        return dr.two_pi * u_tail - dr.pi
-    eta_p = eta_perp(model.fiber.eta, theta_d)
-    phi = azimuthal_shift(p, h, eta_p)
-    if p > 0:
-        phi = phi + math.sqrt(azimuthal_variance(model, p)) * g
-    return wrap_pi(phi)
-
-
 def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "eval", tolerance: float | None = None,
-           return_info: bool = False):
+           stop: bool = True, return_info: bool = False):
     """Draw exit directions for ``wi`` with the fixed-point scheme (module docstring).
 
-    Returns (wo, weight, pdf), plus a dict (order p, offset h, iterations to converge to
-    ``tolerance`` in θ_r, default 1e-4) when ``return_info``.
+    ``iterations`` caps the fixed-point updates; with ``stop`` (default) a lane stops once an
+    update moves θ_r by less than ``tolerance`` (default DEFAULT_TOLERANCE rad; later updates would
+    move it by less still, the map contracts), with ``stop=False`` every lane runs all
+    ``iterations`` (the paper's fixed count). Returns (wo, weight, pdf), plus a dict (order p,
+    offset h, the update at which |Δθ_r| first fell below ``tolerance``) when ``return_info``.
     """
     if weights not in WEIGHTS:
         raise FiberlabError(f"weights must be one of {WEIGHTS}, got {weights!r}")
@@ -134,12 +229,13 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
     if not 1 <= iterations <= 64:
         raise FiberlabError(f"iterations must be in [1, 64], got {iterations}")
     Float = model.Float
-    UInt32 = model.mod.UInt32
+    UInt32, Bool = model.mod.UInt32, model.mod.Bool
+    f = model.fiber
     u = [Float(x) for x in u]
     theta_i, phi_i = angles(Float(wi[0]), Float(wi[1]), Float(wi[2]))
     P = orders(model)
     h = dr.clip(2.0 * u[0] - 1.0, -1.0, 1.0)
-    probs = _lobe_probabilities(model, h, theta_i)
+    probs = pdf_tables(model).probabilities(h, proxy_level(theta_i)[0])
     # choose p by the cumulative probabilities
     cdf = Float(0.0)
     p_sel = dr.zeros(UInt32, dr.width(h))
@@ -148,39 +244,106 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
         p_sel = dr.select(u[1] >= cdf, k + 1, p_sel)
     # Box-Muller normal for the azimuthal offset; u2 doubles as the tail's uniform azimuth
     g = dr.sqrt(-2.0 * dr.log(dr.maximum(1.0 - u[2], 1e-30))) * dr.cos(dr.two_pi * u[3])
+    # per-lane constants of the chosen order: Phi(p, h) takes p as an array; the offset's std and,
+    # for the orders whose geometry does not depend on phi, (theta_cone, v)
+    p_f = Float(p_sel)
+    std_n = Float(0.0) * h
+    for p in range(1, P + 1):
+        std_n = dr.select(p_sel == p, math.sqrt(azimuthal_variance(model, p)), std_n)
+
+    # lane constants: everything the iteration reads is loop state, so that evaluated loops can
+    # compress it to the lanes still running
+    lane = (theta_i, p_sel, p_f, h, g, std_n, u[2], u[4], u[5])
+
+    def azimuth(theta_d, theta_i, p_sel, p_f, h, g, std_n, u2, *_):
+        phi = azimuthal_shift(p_f, h, eta_perp(f.eta, theta_d)) + std_n * g
+        return dr.select(p_sel == P + 1, dr.two_pi * u2 - dr.pi, wrap_pi(phi))
+
+    # the geometry of the orders that the iteration does not change, once (at the start: θ_r = -θ_i)
     theta_r = -theta_i
-    phi = Float(0.0) * h
-    converged_at = dr.full(UInt32, iterations, dr.width(h))
-    tol = 1e-4 if tolerance is None else float(tolerance)
-    for it in range(iterations):
-        theta_d = 0.5 * (theta_r - theta_i)
-        new_r = Float(0.0) * h
-        new_phi = Float(0.0) * h
-        for p in range(P + 2):
-            sel = p_sel == p
-            ph = _azimuth(model, p, P, h, theta_d, g, u[2])
-            cone, v = lobe_geometry(model, min(p, P + 1), theta_i, theta_r, ph)
-            tr = sample_longitudinal(u[4], u[5], v, cone)
-            new_phi = dr.select(sel, ph, new_phi)
-            new_r = dr.select(sel, tr, new_r)
-        done = dr.abs(new_r - theta_r) < tol
-        converged_at = dr.select(done & (converged_at == iterations), it + 1, converged_at)
-        theta_r, phi = new_r, new_phi
-        dr.eval(theta_r, phi, converged_at)
-    # final azimuth consistent with the sampled θ_r
-    theta_d = 0.5 * (theta_r - theta_i)
+    varying = tuple(p for p in iterated_orders(model) if p <= P)
+    phi0 = azimuth(0.5 * (theta_r - theta_i), *lane)
+    cone_c, v_c = Float(0.0) * h, Float(1.0) + 0.0 * h
     for p in range(P + 2):
-        phi = dr.select(p_sel == p, _azimuth(model, p, P, h, theta_d, g, u[2]), phi)
+        if p not in varying:
+            cone, v = lobe_geometry(model, p, theta_i, theta_r, phi0)
+            sel = p_sel == p
+            cone_c, v_c = dr.select(sel, cone, cone_c), dr.select(sel, v, v_c)
+    _evaluate(probs, p_sel, g, std_n, cone_c, v_c)
+    lane = lane + (cone_c, v_c)
+
+    def step(theta_r, *lane):            # one fixed-point update θ_r ← sampleM(v(φ), θ_cone(φ)), φ(θ_d)
+        theta_i, p_sel, _, _, _, _, _, u4, u5, cone, v = lane
+        phi = azimuth(0.5 * (theta_r - theta_i), *lane)
+        for p in varying:
+            cp, vp = lobe_geometry(model, p, theta_i, theta_r, phi)
+            sel = p_sel == p
+            cone, v = dr.select(sel, cp, cone), dr.select(sel, vp, v)
+        return sample_longitudinal(u4, u5, v, cone)
+
+    tol = DEFAULT_TOLERANCE if tolerance is None else float(tolerance)
+    # the first update, for every lane: exact for the orders the iteration does not change
+    theta_r = step(theta_r, *lane)
+    iterated = Bool(False) | (p_sel == P + 2)
+    for p in varying:
+        iterated = iterated | (p_sel == p)
+    not_yet = iterations                  # converged_at == iterations also means: not converged
+    converged_at = dr.select(iterated, UInt32(not_yet), UInt32(1)) if iterations > 1 else dr.full(UInt32, 1, dr.width(h))
+
+    def cond(theta_r, it, converged_at, *lane):
+        go = it < iterations
+        return go & (converged_at == not_yet) if stop else go
+
+    def body(theta_r, it, converged_at, *lane):
+        new_r = step(theta_r, *lane)
+        done = dr.abs(new_r - theta_r) < tol
+        converged_at = dr.select(done & (converged_at == not_yet), it + 1, converged_at)
+        return (new_r, it + 1, converged_at) + lane
+
+    if varying and iterations > 1:
+        one = dr.full(UInt32, 1, dr.width(h))
+        if dr.flag(dr.JitFlag.SymbolicScope):
+            # recorded into the caller's kernel (a Mitsuba plugin): a SIMD packet leaves the loop as
+            # soon as all its lanes have converged; lanes of other orders start out converged
+            theta_r, _, converged_at, *_ = dr.while_loop(
+                (theta_r, one, converged_at) + lane,
+                lambda t, it, c, *l: cond(t, it, c, *l) & (c == not_yet), body,
+                label="fiberlab.fixed_point", mode="symbolic")
+        else:
+            # bulk calls: iterate only the lanes still running, gathered into dense arrays after
+            # every update (a few gathers per lane are far cheaper than a geometry evaluation)
+            dr.eval(theta_r, converged_at)
+            running = iterated
+            state = (theta_r, one, converged_at) + lane
+            idx = dr.arange(UInt32, dr.width(h))
+            for _ in range(1, iterations):
+                keep = dr.compress(running)
+                if dr.width(keep) == 0:
+                    break
+                idx = dr.gather(UInt32, idx, keep)
+                state = body(*[dr.gather(type(x), x, keep) for x in state])
+                dr.scatter(theta_r, state[0], idx)
+                dr.scatter(converged_at, state[2], idx)
+                running = cond(*state)
+                dr.eval(theta_r, converged_at, running, state)
+    # final azimuth consistent with the sampled θ_r
+    phi = azimuth(0.5 * (theta_r - theta_i), *lane)
     wo = direction(theta_r, phi_i + phi)
-    pd = pdf(model, wi, wo)
-    S = model.eval(wi, wo)
     if weights == "eval":
+        S, pd = eval_and_pdf(model, wi, wo)
         w = [dr.select(pd > 0.0, s / dr.maximum(pd, 1e-30), 0.0) for s in S]
     else:
+        pd = pdf(model, wi, wo)
         w = _paper_weight(model, p_sel, h, theta_i, theta_r, probs, P)
     if return_info:
         return wo, w, pd, {"p": p_sel, "h": h, "converged_at": converged_at}
     return wo, w, pd
+
+
+def iterated_orders(model) -> tuple:
+    """Orders whose (θ_cone, v) change with the iterate (θ_r, φ): recomputed at every iteration;
+    the others are computed once (deon2011: none, one iteration is exact)."""
+    return tuple(getattr(model, "iterated_orders", ()))
 
 
 def _paper_weight(model, p_sel, h, theta_i, theta_r, probs, P):
@@ -204,35 +367,63 @@ def _paper_weight(model, p_sel, h, theta_i, theta_r, probs, P):
 
 # --- pdf -------------------------------------------------------------------------------------------------
 
+def _pdf_from(model, theta_i, theta_o, phi, Ms):
+    """pdf (MATH.md §2.2) from the longitudinal functions ``Ms`` = [M_0 .. M_{P+1}] at (θ_o, φ)."""
+    Float = type(phi)
+    P = orders(model)
+    f = model.fiber
+    q, _ = proxy_level(theta_i)
+    theta_d = 0.5 * (theta_o - theta_i)
+    tabs = pdf_tables(model)
+    # R: φ = -2 asin h exactly, so its azimuthal density is P(0|h(φ)) |dh/dφ| / 2 = P(0|h) cos(φ/2) / 4
+    h_r = -dr.sin(0.5 * phi)
+    p0 = tabs.probabilities(h_r, q)[0]
+    total = Ms[0] * p0 * 0.25 * dr.maximum(dr.cos(0.5 * phi), 0.0)
+    # p >= 1: Q_p(φ, θ_d; q) from the table; the tail: uniform in φ
+    table = tabs.table
+    Q = table.orders_at(table.orders, phi, dr.cos(theta_d), channel=q)
+    for p in table.orders:
+        total = dr.fma(Ms[p], Q[p][0], total)
+    total = dr.fma(Ms[P + 1], dr.gather(Float, tabs.tail, q) * dr.inv_two_pi, total)
+    slow = table.quadrature_orders
+    if slow:   # orders too narrow to tabulate (small beta): 1/2 sum_k w_k P(p|h_k; q) D_p by quadrature
+        eta_p = eta_perp(f.eta, theta_d)
+        x, w = gauss_legendre(model.n_nodes)
+        _evaluate(total, eta_p)
+        for k, (hk, wk) in enumerate(zip(x, w)):
+            hk_ = dr.opaque(Float, float(hk))
+            wk_ = dr.opaque(Float, 0.5 * float(wk))
+            for p in slow:
+                wp = dr.gather(Float, tabs.weights, q * (tabs.n_nodes * P) + (k * P + p - 1))
+                D = wrapped_gaussian(phi - azimuthal_shift(p, hk_, eta_p), azimuthal_variance(model, p))
+                total = dr.fma(wk_ * wp * Ms[p], D, total)
+            _evaluate(total)
+    return total
+
+
+def _longitudinals(model, theta_i, theta_o, phi):
+    """[M_0 .. M_{P+1}] at (θ_o, φ): the model's own longitudinal functions (as its eval)."""
+    return [model.longitudinal(p, theta_i, theta_o, phi) for p in range(orders(model) + 2)]
+
+
 def pdf(model, wi, wo):
     """Solid-angle density of :func:`sample` (up to the paper's residual): MATH.md §2.2."""
     Float = model.Float
     theta_i, phi_i = angles(Float(wi[0]), Float(wi[1]), Float(wi[2]))
     theta_o, phi_o = angles(Float(wo[0]), Float(wo[1]), Float(wo[2]))
-    phi = phi_o - phi_i
-    phi = wrap_pi(phi)
-    P = orders(model)
-    f = model.fiber
-    theta_d = 0.5 * (theta_o - theta_i)
-    eta_p = eta_perp(f.eta, theta_d)
-    Ms = []
-    for p in range(P + 2):
-        cone, v = lobe_geometry(model, p, theta_i, theta_o, phi)
-        Ms.append(longitudinal_scattering(v, cone, theta_o))
-    dr.eval(Ms)
-    # R: φ = -2 asin h exactly, so its azimuthal density is P(0|h(φ)) |dh/dφ| / 2 = P(0|h) cos(φ/2) / 4
-    h_r = -dr.sin(0.5 * phi)
-    p0 = _lobe_probabilities(model, h_r, theta_i)[0]
-    total = Ms[0] * p0 * 0.25 * dr.maximum(dr.cos(0.5 * phi), 0.0)
-    # p >= 1 and the tail: ½ Σ_k w_k P(p|h_k) D_p(φ - Φ(p, h_k))
-    x, w = gauss_legendre(model.n_nodes)
-    acc = Float(0.0) * phi
-    for hk, wk in zip(x, w):
-        hk_ = dr.opaque(Float, float(hk))
-        probs = _lobe_probabilities(model, hk_ + 0.0 * phi, theta_i)
-        for p in range(1, P + 1):
-            D = wrapped_gaussian(phi - azimuthal_shift(p, hk_, eta_p), azimuthal_variance(model, p))
-            acc = acc + (0.5 * float(wk)) * probs[p] * Ms[p] * D
-        acc = acc + (0.5 * float(wk)) * probs[P + 1] * Ms[P + 1] * dr.inv_two_pi
-        dr.eval(acc)
-    return total + acc
+    phi = wrap_pi(phi_o - phi_i)
+    return _pdf_from(model, theta_i, theta_o, phi, _longitudinals(model, theta_i, theta_o, phi))
+
+
+def eval_and_pdf(model, wi, wo):
+    """(S(wi, wo) per channel, pdf(wi, wo)), sharing the longitudinal functions where the model
+    allows it (models with ``eval_with_longitudinals``), else the two calls."""
+    shared = getattr(model, "eval_with_longitudinals", None)
+    if shared is None:
+        return model.eval(wi, wo), pdf(model, wi, wo)
+    Float = model.Float
+    theta_i, phi_i = angles(Float(wi[0]), Float(wi[1]), Float(wi[2]))
+    theta_o, phi_o = angles(Float(wo[0]), Float(wo[1]), Float(wo[2]))
+    phi = wrap_pi(phi_o - phi_i)
+    Ms = _longitudinals(model, theta_i, theta_o, phi)
+    return shared(theta_i, theta_o, phi, Ms), _pdf_from(model, theta_i, theta_o, phi, Ms)
