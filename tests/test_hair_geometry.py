@@ -68,7 +68,7 @@ def test_counts_and_arc_length_as_requested(style, points):
         c = ctrl[offs[i]:offs[i + 1], :3]
         u = np.linspace(0, len(c) - 3, 4000)
         arc = np.sum(np.linalg.norm(np.diff(bspline_eval(c, u), axis=0), axis=1))
-        assert arc == pytest.approx(L, rel=6e-3), (style, i, arc)
+        assert arc == pytest.approx(L, rel=2e-3), (style, i, arc)   # measured <= 4e-4
 
 
 def test_length_jitter_spreads_lengths_below_the_requested_length():
