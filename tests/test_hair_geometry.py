@@ -485,3 +485,8 @@ def test_corrupted_hair_bytes_never_crash(tmp_path, data):
             read_hair(p).to_strands()
         except FiberlabError:
             pass
+
+
+def test_few_guides_on_a_whole_ball_still_give_valid_strands():
+    h = hair_ball("wavy", strands=400, guides=1, seed=0)
+    assert h.num_strands == 400 and np.all(np.isfinite(h.points))

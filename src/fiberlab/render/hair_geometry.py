@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -455,7 +455,14 @@ def grow_strands(roots, normals, shape: StrandShape, guides: int | None = None, 
 
     d = normals + tilt_g[owner]
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    e1, e2 = _frames(d, spin_g[owner])
+    # A child's frame is its guide's, turned onto the child's direction (projection of the
+    # guide's e1), so the wave plane of a lock is shared even where _frames' reference flips.
+    e1_g, _ = _frames(d_g, spin_g)
+    e1 = e1_g[owner] - np.sum(e1_g[owner] * d, axis=1, keepdims=True) * d
+    norm = np.linalg.norm(e1, axis=1, keepdims=True)
+    far = norm[:, 0] < 1e-3          # a child at ~90 degrees from a distant guide: own frame
+    e1 = np.where(far[:, None], _frames(d, spin_g[owner])[0], e1 / np.maximum(norm, 1e-300))
+    e2 = np.cross(d, e1)
     phase = phase_g[owner]
     length = shape.length * (1.0 - shape.length_jitter * rng.random(n_all))
     frizz_k = 2 * math.pi * rng.uniform(1.5, 4.0, (n_all, 2)) / shape.length
