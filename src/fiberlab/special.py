@@ -126,15 +126,26 @@ for _k in range(1, 11):
 del _k
 
 
-def _log_i0e_f32(ax):
-    """ln i0e for float32 arrays, ax >= 0: series below 8 (error < 2e-9 relative), Hankel above
-    (< 2e-8); one log for both branches."""
+def i0e_f32_factors(ax):
+    """(f, s) with i0e(ax) = f e^s for float32 arrays, ax >= 0: series below 8 (f = I0(ax), s = -ax;
+    error < 2e-9 relative), Hankel above (f = e^-ax I0(ax), s = 0; < 2e-8). f is in [0.13, 428], so
+    a caller that has an exponential anyway folds s into it and needs no log."""
     big = ax >= _F32_SWITCH
     xs = dr.select(big, _F32_SWITCH, ax)
     xb = dr.select(big, ax, _F32_SWITCH)
     series = _horner(xs * xs * (1.0 / (_F32_SWITCH * _F32_SWITCH)), _F32_SERIES)   # I0(xs)
     hankel = _horner(1.0 / xb, _F32_HANKEL) * dr.rsqrt(dr.two_pi * xb)             # e^-xb I0(xb)
-    return dr.log(dr.select(big, hankel, series)) - dr.select(big, 0.0, xs)
+    return dr.select(big, hankel, series), dr.select(big, 0.0, -xs)
+
+
+def is_f32_array(x) -> bool:
+    return bool(dr.is_jit_v(x) and dr.type_v(x) == dr.VarType.Float32)
+
+
+def _log_i0e_f32(ax):
+    """ln i0e for float32 arrays (:func:`i0e_f32_factors`), one log for both branches."""
+    f, s = i0e_f32_factors(ax)
+    return dr.log(f) + s
 
 
 def log_i0e(x):
@@ -144,7 +155,7 @@ def log_i0e(x):
     (float32 arrays: shorter expansions switched at 8, accurate to float32 rounding).
     """
     ax = dr.abs(x)
-    if dr.is_jit_v(ax) and dr.type_v(ax) == dr.VarType.Float32:
+    if is_f32_array(ax):
         return _log_i0e_f32(ax)
     big = ax >= _I0_SWITCH
     xs = dr.select(big, _I0_SWITCH, ax)   # keep each branch inside its own domain

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import drjit as dr
 
-from ..special import log1mexp, log_i0e
+from ..special import i0e_f32_factors, is_f32_array, log1mexp, log_i0e
 
-__all__ = ["longitudinal_scattering", "log_longitudinal_scattering", "sample_longitudinal"]
+__all__ = ["longitudinal_scattering", "log_longitudinal_scattering", "sample_longitudinal",
+           "prepare_longitudinal_sample", "sample_longitudinal_prepared"]
 
 _V_MIN = 1e-30  # v is clamped here only to keep 1/v finite (lobes reach v ~ 1e-7: TT in water)
 
@@ -27,6 +28,16 @@ def _fold_cone(theta_cone):
     """Reflect a cone angle beyond the pole back into [-pi/2, pi/2] (same cone, |cos| kept)."""
     beyond = dr.abs(theta_cone) > 0.5 * dr.pi
     return dr.select(beyond, dr.copysign(dr.pi, theta_cone) - theta_cone, theta_cone)
+
+
+def _exponent_and_bessel_argument(v, theta_cone, theta_o):
+    """(-2 sin^2((theta_o - theta_cone)/2) / v - ln v - ln(1 - e^{-2/v}), cos theta_cone cos theta_o / v)."""
+    v = dr.maximum(v, _V_MIN)
+    inv_v = 1.0 / v
+    tc = _fold_cone(theta_cone)
+    a = dr.maximum(dr.cos(tc) * dr.cos(theta_o), 0.0) * inv_v
+    s = dr.sin(0.5 * (theta_o - tc))
+    return -2.0 * s * s * inv_v - dr.log(v) - log1mexp(2.0 * inv_v), a
 
 
 def log_longitudinal_scattering(v, theta_cone, theta_o):
@@ -39,18 +50,46 @@ def log_longitudinal_scattering(v, theta_cone, theta_o):
         ln M = -2 sin^2((theta_o - theta_cone)/2) / v - ln v - ln(1 - e^{-2/v})
                + ln i0e(cos theta_cone cos theta_o / v)
     """
-    v = dr.maximum(v, _V_MIN)
-    inv_v = 1.0 / v
-    tc = _fold_cone(theta_cone)
-    a = dr.maximum(dr.cos(tc) * dr.cos(theta_o), 0.0) * inv_v
-    s = dr.sin(0.5 * (theta_o - tc))
-    return -2.0 * s * s * inv_v - dr.log(v) - log1mexp(2.0 * inv_v) + log_i0e(a)
+    e, a = _exponent_and_bessel_argument(v, theta_cone, theta_o)
+    return e + log_i0e(a)
 
 
 def longitudinal_scattering(v, theta_cone, theta_o):
     """M(v, theta_cone, theta_o) of paper eq. 5 / d'Eon 2011, per unit theta_o and solid-angle
-    convention int M cos(theta_o) d theta_o = 1. Finite and >= 0 for all inputs (v clamped > 0)."""
-    return dr.exp(log_longitudinal_scattering(v, theta_cone, theta_o))
+    convention int M cos(theta_o) d theta_o = 1. Finite and >= 0 for all inputs (v clamped > 0).
+
+    float32 arrays: exp(e + s) f with i0e = f e^s (:func:`~fiberlab.special.i0e_f32_factors`), the
+    same value without the log of the Bessel factor (f <= 428 and e + s <= -ln v ~ 16 cannot
+    overflow)."""
+    e, a = _exponent_and_bessel_argument(v, theta_cone, theta_o)
+    if is_f32_array(a):
+        f, s = i0e_f32_factors(a)
+        return dr.exp(e + s) * f
+    return dr.exp(e + log_i0e(a))
+
+
+def prepare_longitudinal_sample(u1, u2):
+    """The parts of :func:`sample_longitudinal` that depend on the random numbers only (a sampler
+    that redraws theta_o from the same (u1, u2) for changing (v, theta_cone) computes them once)."""
+    return (dr.log(dr.maximum(u1, 1e-38)), dr.log(dr.maximum(1.0 - u1, 1e-38)), dr.cos(dr.two_pi * u2))
+
+
+def sample_longitudinal_prepared(prepared, v, theta_cone):
+    """:func:`sample_longitudinal` from :func:`prepare_longitudinal_sample`'s (ln u1, ln(1 - u1),
+    cos 2 pi u2)."""
+    la, l1, c2 = prepared
+    v = dr.maximum(v, _V_MIN)
+    lb = l1 - 2.0 / v
+    hi = dr.maximum(la, lb)
+    lo = dr.minimum(la, lb)
+    log_sum = hi + dr.log(1.0 + dr.exp(lo - hi))            # ln(u1 + (1 - u1) e^{-2/v}) in [-2/v, 0]
+    one_minus_u = dr.clip(-v * log_sum, 0.0, 2.0)           # 1 - u
+    u = 1.0 - one_minus_u
+    sin_perp = dr.sqrt(dr.maximum(one_minus_u * (2.0 - one_minus_u), 0.0))   # sqrt(1 - u^2)
+    tc = _fold_cone(theta_cone)
+    st, ct = dr.sincos(tc)
+    sin_o = u * st + sin_perp * c2 * ct
+    return dr.asin(dr.clip(sin_o, -1.0, 1.0))
 
 
 def sample_longitudinal(u1, u2, v, theta_cone):
@@ -62,16 +101,4 @@ def sample_longitudinal(u1, u2, v, theta_cone):
     Step 2 (rotate about the cone): sin theta_o = u sin theta_c + sqrt(1 - u^2) cos(2 pi u2) cos theta_c,
         with 1 - u^2 = (1 - u)(1 + u) formed from v ln(.) directly (no cancellation for small v).
     """
-    v = dr.maximum(v, _V_MIN)
-    la = dr.log(dr.maximum(u1, 1e-38))
-    lb = dr.log(dr.maximum(1.0 - u1, 1e-38)) - 2.0 / v
-    hi = dr.maximum(la, lb)
-    lo = dr.minimum(la, lb)
-    log_sum = hi + dr.log(1.0 + dr.exp(lo - hi))            # ln(u1 + (1 - u1) e^{-2/v}) in [-2/v, 0]
-    one_minus_u = dr.clip(-v * log_sum, 0.0, 2.0)           # 1 - u
-    u = 1.0 - one_minus_u
-    sin_perp = dr.sqrt(dr.maximum(one_minus_u * (2.0 - one_minus_u), 0.0))   # sqrt(1 - u^2)
-    tc = _fold_cone(theta_cone)
-    st, ct = dr.sincos(tc)
-    sin_o = u * st + sin_perp * dr.cos(dr.two_pi * u2) * ct
-    return dr.asin(dr.clip(sin_o, -1.0, 1.0))
+    return sample_longitudinal_prepared(prepare_longitudinal_sample(u1, u2), v, theta_cone)

@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import FiberlabError
 from ..frame import angles, direction, eta_perp, wrap_pi
 from ..lobes.azimuthal import attenuation, attenuation_residual, azimuthal_shift
-from ..lobes.longitudinal import sample_longitudinal
+from ..lobes.longitudinal import prepare_longitudinal_sample, sample_longitudinal_prepared
 from ..special import gauss_legendre, wrapped_gaussian
 
 __all__ = ["SAMPLE_DIMENSIONS", "DEFAULT_ITERATIONS", "PROXY_LEVELS", "FixedPointSampling", "sample", "pdf",
@@ -253,7 +253,7 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
 
     # lane constants: everything the iteration reads is loop state, so that evaluated loops can
     # compress it to the lanes still running
-    lane = (theta_i, p_sel, p_f, h, g, std_n, u[2], u[4], u[5])
+    lane = (theta_i, p_sel, p_f, h, g, std_n, u[2]) + prepare_longitudinal_sample(u[4], u[5])
 
     def azimuth(theta_d, theta_i, p_sel, p_f, h, g, std_n, u2, *_):
         phi = azimuthal_shift(p_f, h, eta_perp(f.eta, theta_d)) + std_n * g
@@ -273,22 +273,28 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
     lane = lane + (cone_c, v_c)
 
     def step(theta_r, *lane):            # one fixed-point update θ_r ← sampleM(v(φ), θ_cone(φ)), φ(θ_d)
-        theta_i, p_sel, _, _, _, _, _, u4, u5, cone, v = lane
+        theta_i, p_sel, _, _, _, _, _, la, l1, c2, cone, v = lane
         phi = azimuth(0.5 * (theta_r - theta_i), *lane)
         for p in varying:
             cp, vp = lobe_geometry(model, p, theta_i, theta_r, phi)
             sel = p_sel == p
             cone, v = dr.select(sel, cp, cone), dr.select(sel, vp, v)
-        return sample_longitudinal(u4, u5, v, cone)
+        return sample_longitudinal_prepared((la, l1, c2), v, cone)
 
     tol = DEFAULT_TOLERANCE if tolerance is None else float(tolerance)
-    # the first update, for every lane: exact for the orders the iteration does not change
-    theta_r = step(theta_r, *lane)
+    symbolic = dr.flag(dr.JitFlag.SymbolicScope)
+    start = theta_r
     iterated = Bool(False) | (p_sel == P + 2)
     for p in varying:
         iterated = iterated | (p_sel == p)
     not_yet = iterations                  # converged_at == iterations also means: not converged
     converged_at = dr.select(iterated, UInt32(not_yet), UInt32(1)) if iterations > 1 else dr.full(UInt32, 1, dr.width(h))
+    if symbolic or not varying or iterations == 1:
+        # the first update, for every lane: exact for the orders the iteration does not change
+        theta_r = step(theta_r, *lane)
+    else:
+        # bulk calls: the other orders need no geometry here; the iterated ones start in the loop
+        theta_r = sample_longitudinal_prepared(lane[7:10], v_c, cone_c)
 
     def cond(theta_r, it, converged_at, *lane):
         go = it < iterations
@@ -302,7 +308,7 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
 
     if varying and iterations > 1:
         one = dr.full(UInt32, 1, dr.width(h))
-        if dr.flag(dr.JitFlag.SymbolicScope):
+        if symbolic:
             # recorded into the caller's kernel (a Mitsuba plugin): a SIMD packet leaves the loop as
             # soon as all its lanes have converged; lanes of other orders start out converged
             theta_r, _, converged_at, *_ = dr.while_loop(
@@ -314,9 +320,9 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
             # every update (a few gathers per lane are far cheaper than a geometry evaluation)
             dr.eval(theta_r, converged_at)
             running = iterated
-            state = (theta_r, one, converged_at) + lane
+            state = (start, dr.zeros(UInt32, dr.width(h)), converged_at) + lane
             idx = dr.arange(UInt32, dr.width(h))
-            for _ in range(1, iterations):
+            for _ in range(iterations):
                 keep = dr.compress(running)
                 if dr.width(keep) == 0:
                     break
