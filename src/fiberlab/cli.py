@@ -199,6 +199,84 @@ def bench(
     run(what, rays=n, out=Console(soft_wrap=True))
 
 
+# -- fiberlab suite ... ------------------------------------------------------------------------------
+suite_app = typer.Typer(no_args_is_help=True,
+                        help="The validation suite: the paper's grid simulated into a Zarr store, resumable, on Dask.")
+app.add_typer(suite_app, name="suite")
+
+
+@suite_app.command("run")
+def suite_run(
+    grid: str = typer.Option("paper", help="'paper' or a grid file (.toml / .yaml: eta, beta, alpha_deg, theta_i, mu_a)"),
+    store: Path = typer.Option(..., help="the suite store (.zarr directory); an existing one is resumed"),
+    eta: Optional[str] = typer.Option(None, help="replace the eta axis: comma-separated, a/b allowed (1.55/1.33)"),
+    beta: Optional[str] = typer.Option(None, help="replace the beta axis"),
+    alpha_deg: Optional[str] = typer.Option(None, "--alpha-deg", help="replace the alpha axis (degrees)"),
+    theta_i: Optional[str] = typer.Option(None, "--theta-i", help="replace the theta_i axis (radians)"),
+    mu_a: Optional[str] = typer.Option(None, "--mu-a", help="replace the mu_a axis"),
+    rays: str = typer.Option("1e7", help="paths per task (both halves together), e.g. 1e7"),
+    scheduler: Optional[str] = typer.Option(None, help="tcp://HOST:PORT of an existing Dask cluster (default: a LocalCluster)"),
+    workers: Optional[int] = typer.Option(None, help="LocalCluster workers (default: one per core)"),
+    drjit_threads: Optional[int] = typer.Option(None, "--drjit-threads", help="Dr.Jit threads per worker (default: cores / workers locally)"),
+    metrics: bool = typer.Option(True, "--metrics/--no-metrics", help="compute the model metrics (fiberlab.analysis.metrics)"),
+):
+    """Simulate every pending task of the grid into STORE (done tasks are skipped); exit 1 if any task failed."""
+    from .suite import grid as sgrid
+    from .suite import store as sstore
+    from .suite.runner import default_metrics, run_suite
+
+    g = sgrid.load_grid(grid)
+    axes = {"eta": eta, "beta": beta, "alpha_deg": alpha_deg, "theta_i": theta_i, "mu_a": mu_a}
+    g = g.subset(**{k: sgrid.parse_axis(v, "--" + k.replace("_", "-")) for k, v in axes.items() if v is not None})
+    if drjit_threads is not None and drjit_threads < 1:
+        raise FiberlabError(f"--drjit-threads must be >= 1, got {drjit_threads}")
+    metrics_fn = default_metrics() if metrics else None      # the hook: fails here, clearly, if absent
+    n = parse_count(rays, "--rays")
+    sstore.create_store(store, g, n)           # a mismatching existing store is an error before anything runs
+    console.print(f"grid: {g.n_tasks} tasks ({' x '.join(f'{len(getattr(g, a))} {a}' for a in sgrid.AXES)}), "
+                  f"{n:.3g} rays per task -> {store}")
+    report = run_suite(g, store, rays=n, scheduler=scheduler, workers=workers, metrics=metrics_fn,
+                       drjit_threads=drjit_threads)
+    console.print(f"{report.ran} tasks simulated, {report.skipped} already done, {report.metrics_filled} metrics "
+                  f"filled, {len(report.failed)} failed in {report.seconds:.1f} s "
+                  f"({report.workers} workers x {report.drjit_threads or 'default'} Dr.Jit threads)")
+    for key, what, err in report.failed:
+        console.print(f"[red]failed[/red] {key} ({what}): {err}")
+    for key, what, err in report.metrics_failed:
+        console.print(f"[red]metrics failed[/red] {key} ({what}): {err}")
+    if not report.ok:
+        raise typer.Exit(1)
+
+
+@suite_app.command("status")
+def suite_status(store: Path = typer.Argument(..., help="a suite store")):
+    """Done / pending / failed task counts, the failed tasks with their errors, and metrics coverage."""
+    from .suite import store as sstore
+
+    status = sstore.task_status(store)
+    counts = {"done": 0, "pending": 0, "failed": 0}
+    for m in status.values():
+        counts[m.get("status", "pending") if m.get("status") in counts else "pending"] += 1
+    with_metrics = sum(1 for m in status.values() if m.get("status") == "done" and m.get("metrics"))
+    typer.echo(f"{store}: {len(status)} tasks, {sstore.store_rays(store):.3g} rays each: "
+               f"{counts['done']} done ({with_metrics} with metrics), {counts['pending']} pending, "
+               f"{counts['failed']} failed")
+    for key, m in status.items():
+        if m.get("status") == "failed":
+            typer.echo(f"failed {key} ({_task_text(m)}): {m.get('error')}")
+        elif m.get("metrics_error"):
+            typer.echo(f"metrics failed {key} ({_task_text(m)}): {m.get('metrics_error')}")
+
+
+def _task_text(marker: dict) -> str:
+    c = marker.get("coords", {})
+    try:
+        return (f"eta={c['eta']:g} beta={c['beta']:g} alpha={math.degrees(c['alpha']):+g}° "
+                f"theta_i={c['theta_i']:g}")
+    except (KeyError, TypeError, ValueError):
+        return str(c)
+
+
 def main():
     try:
         app()

@@ -1,0 +1,299 @@
+"""The suite store: one Zarr directory (zarr_format=2) holding every task of a suite run.
+
+Layout (docs/suite.md; the contract with the metrics and report code is
+/work/notes/suite_schema.md). TASK = (eta, beta, alpha, theta_i); every per-task variable has one
+chunk per task, so concurrent writers of different tasks never touch the same file:
+
+=================  ==================================================  =======
+``S``              (TASK, mu_a, lobe, theta_o, phi)                     float32
+``energy``         (TASK, mu_a, lobe)                                   float64
+``energy_stderr``  (TASK, mu_a, lobe)                                   float64
+``loss``           (TASK, mu_a)                                         float64
+``total_stderr``   (TASK, mu_a)                                         float64
+``noise``          (TASK, measure, mu_a, lobe_total)                    float64
+``metrics``        (TASK, model, measure, mu_a, lobe_total)             float64
+``rays, seed``     (TASK)                                               int64
+``seconds``        (TASK)                                               float64
+=================  ==================================================  =======
+
+Floats read NaN and ints 0 until their task is written. A task counts as done only through its
+completion marker ``STORE/tasks/<ie>-<ib>-<ia>-<it>.json``, written with an atomic rename after all
+of the task's chunks (Zarr's own chunk writes are atomic renames too), so a run killed at any
+moment leaves every task either done with complete data or not done.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import shutil
+import socket
+import uuid
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import xarray as xr
+
+from ..errors import FiberlabError
+from ..analysis.measures import LOBES_TOTAL, MEASURES
+from ..grid import DEFAULT_RESOLUTION, LOBES, LatLong
+from .grid import TASK_AXES, SuiteGrid, Task
+
+#: the models the metrics are computed for (the contract's `model` coordinate)
+MODELS = ("nonsep", "nonsep_printed", "deon2011", "chiang2016", "bestfit_separable")
+KIND = "fiberlab-suite"
+MARKERS = "tasks"
+
+#: (name, dims after TASK, dtype): the per-task variables in the order they are written
+VARIABLES = (
+    ("S", ("mu_a", "lobe", "theta_o", "phi"), np.float32),
+    ("energy", ("mu_a", "lobe"), np.float64),
+    ("energy_stderr", ("mu_a", "lobe"), np.float64),
+    ("loss", ("mu_a",), np.float64),
+    ("total_stderr", ("mu_a",), np.float64),
+    ("noise", ("measure", "mu_a", "lobe_total"), np.float64),
+    ("metrics", ("model", "measure", "mu_a", "lobe_total"), np.float64),
+    ("rays", (), np.int64),
+    ("seed", (), np.int64),
+    ("seconds", (), np.float64),
+)
+_DIMS = {name: dims for name, dims, _ in VARIABLES}
+_DTYPES = {name: dtype for name, _, dtype in VARIABLES}
+
+
+def _compressor():
+    import numcodecs
+
+    # zstd over bit-shuffled floats: deterministic bytes for equal input (a task written twice
+    # gives identical files) and ~2x on the sparse float32 histograms
+    return numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.BITSHUFFLE)
+
+
+def _coords(grid: SuiteGrid) -> dict:
+    from ..simulator import LOSS_CAUSES
+
+    return {
+        "eta": list(grid.eta), "beta": list(grid.beta), "alpha": list(grid.alpha),
+        "theta_i": list(grid.theta_i), "mu_a": list(grid.mu_a),
+        "lobe": list(LOBES), "lobe_total": list(LOBES_TOTAL), "measure": list(MEASURES),
+        "model": list(MODELS), "cause": list(LOSS_CAUSES),
+        **LatLong(*DEFAULT_RESOLUTION).coords(),
+    }
+
+
+def _skeleton(grid: SuiteGrid, rays: int) -> tuple[xr.Dataset, dict]:
+    """The empty store as a lazy Dataset (nothing is computed) and its encoding."""
+    import dask.array as da
+
+    from .. import __version__
+
+    coords = _coords(grid)
+    sizes = {k: len(v) for k, v in coords.items()}
+    data, encoding = {}, {}
+    for name, dims, dtype in VARIABLES:
+        full_dims = TASK_AXES + dims
+        shape = tuple(sizes[d] for d in full_dims)
+        chunks = (1,) * len(TASK_AXES) + tuple(sizes[d] for d in dims)
+        fill = 0 if np.issubdtype(dtype, np.integer) else np.nan
+        data[name] = (full_dims, da.full(shape, fill, dtype=dtype, chunks=chunks))
+        encoding[name] = {"chunks": chunks, "compressors": [_compressor()],
+                          "_FillValue": None if fill == 0 else np.nan}
+    ds = xr.Dataset(data, coords=coords)
+    ds["alpha"].attrs.update(units="rad", long_name="scale tilt")
+    ds["S"].attrs.update(units="1/sr", long_name="scattering function, both halves combined")
+    ds["noise"].attrs.update(long_name="Monte Carlo noise floor of each measure (two independent halves)")
+    ds["metrics"].attrs.update(long_name="model vs simulation, per measure (NaN until computed)")
+    ds["seed"].attrs.update(long_name="seed of the first half (0 = task not written)")
+    ds["rays"].attrs.update(long_name="rays of the whole task, both halves (0 = task not written)")
+    ds.attrs.update(kind=KIND, version=__version__, created=_now(), grid=grid.to_json(), rays=int(rays),
+                    resolution=list(DEFAULT_RESOLUTION), seeds="sha256 of the task's float64 coordinates, "
+                    "see fiberlab.suite.grid.task_seed")
+    return ds, encoding
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _attrs(path: Path) -> dict:
+    if not path.exists():
+        raise FiberlabError(f"{path}: no such suite store")
+    zattrs = path / ".zattrs"
+    try:
+        return json.loads(zattrs.read_text())
+    except (OSError, ValueError):
+        raise FiberlabError(f"{path}: not a fiberlab suite store (no readable .zattrs)") from None
+
+
+def create_store(path, grid: SuiteGrid, rays: int) -> Path:
+    """Create the empty store for ``grid`` at ``rays`` per task, or check that an existing one was
+    created for exactly this grid and ray count (then it is resumed; anything else is an error,
+    never a silent mix). Creation goes to a temporary sibling that is renamed into place."""
+    path = Path(path)
+    if path.exists():
+        attrs = _attrs(path)
+        if attrs.get("kind") != KIND:
+            raise FiberlabError(f"{path}: exists and is not a fiberlab suite store")
+        if attrs.get("grid") != grid.to_json() or int(attrs.get("rays", -1)) != int(rays):
+            raise FiberlabError(
+                f"{path}: this store was created for another grid or ray count "
+                f"(store: {_describe_grid(attrs.get('grid'))}, {attrs.get('rays')} rays; asked: "
+                f"{_describe_grid(grid.to_json())}, {rays} rays); use a new --store or delete it")
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        ds, encoding = _skeleton(grid, rays)
+        ds.to_zarr(tmp, mode="w-", compute=False, zarr_format=2, consolidated=True, encoding=encoding)
+        (tmp / MARKERS).mkdir()
+        os.replace(tmp, path)
+    except OSError as e:
+        if path.exists():               # another process created it first: check that one
+            return create_store(path, grid, rays)
+        raise FiberlabError(f"{path}: cannot create the store ({e})") from None
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return path
+
+
+def _describe_grid(grid_json) -> str:
+    try:
+        d = json.loads(grid_json)
+        return " x ".join(f"{len(d[a])} {a}" for a in TASK_AXES + ("mu_a",))
+    except (TypeError, ValueError, KeyError):
+        return "unknown grid"
+
+
+def open_store(path) -> xr.Dataset:
+    """The store as a lazy Dataset (xarray.open_zarr); unwritten tasks read NaN (ints: 0)."""
+    path = Path(path)
+    if not path.exists():
+        raise FiberlabError(f"{path}: no such suite store")
+    if _attrs(path).get("kind") != KIND:
+        raise FiberlabError(f"{path}: not a fiberlab suite store")
+    return xr.open_zarr(path, consolidated=True)
+
+
+def store_grid(path) -> dict:
+    """The store's axes as stored (lists of floats), without re-validating them."""
+    return json.loads(_attrs(Path(path))["grid"])
+
+
+def store_rays(path) -> int:
+    return int(_attrs(Path(path))["rays"])
+
+
+def marker_path(path, key: str) -> Path:
+    return Path(path) / MARKERS / f"{key}.json"
+
+
+def write_marker(path, key: str, marker: Mapping) -> None:
+    """Write a task's completion marker atomically (temporary file, fsync, rename)."""
+    final = marker_path(path, key)
+    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    with open(tmp, "w") as f:
+        json.dump(dict(marker), f, indent=1, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, final)
+
+
+def read_marker(path, key: str) -> dict | None:
+    try:
+        return json.loads(marker_path(path, key).read_text())
+    except FileNotFoundError:
+        return None
+    except ValueError:                  # cannot happen with atomic writes; treat as not done
+        return None
+
+
+def new_marker(task: Task, status: str, **fields) -> dict:
+    """A marker for ``task`` with the common provenance fields."""
+    from .. import __version__
+
+    m = {"status": status, "coords": task.coords, "version": __version__, "host": socket.gethostname(),
+         "pid": os.getpid(), "finished": _now(), "metrics": False}
+    m.update(fields)
+    return m
+
+
+def task_status(path) -> dict[str, dict]:
+    """Every task of the store by key ``<ie>-<ib>-<ia>-<it>``: its marker, or
+    ``{"status": "pending", "coords": ...}`` where there is none."""
+    grid = store_grid(path)
+    out = {}
+    shape = [len(grid[a]) for a in TASK_AXES]
+    for idx in np.ndindex(*shape):
+        key = "-".join(str(i) for i in idx)
+        m = read_marker(path, key)
+        if m is None:
+            m = {"status": "pending", "metrics": False,
+                 "coords": {a: grid[a][i] for a, i in zip(TASK_AXES, idx)}}
+        out[key] = m
+    return out
+
+
+def write_task(path, index, arrays: Mapping[str, np.ndarray]) -> None:
+    """Write one task's arrays (store layout, without the TASK axes) into its chunks. Only the
+    variables given are written; shapes and dtypes are checked against the store."""
+    import zarr
+
+    group = zarr.open_group(str(path), mode="r+", zarr_format=2)
+    sel = tuple(int(i) for i in index)
+    for name, _, _ in VARIABLES:            # fixed order: the data always lands in the same sequence
+        if name not in arrays:
+            continue
+        arr = group[name]
+        value = np.asarray(arrays[name], dtype=_DTYPES[name])
+        if value.shape != arr.shape[len(TASK_AXES):]:
+            raise FiberlabError(f"{name}: expected shape {arr.shape[len(TASK_AXES):]}, got {value.shape}")
+        arr[sel] = value
+    unknown = set(arrays) - set(_DTYPES)
+    if unknown:
+        raise FiberlabError(f"unknown store variable {sorted(unknown)[0]!r}")
+
+
+def task_simulation(path, index) -> xr.Dataset:
+    """One done task as a Dataset in the format fiberlab.simulate returns (S float64 with dims
+    lobe, mu_a, theta_o, phi; energy (lobe, mu_a); attrs eta, beta, alpha, theta_i, rays, seed, ...),
+    read from the store, i.e. at the store's float32 precision of S."""
+    ds = open_store(path)
+    sel = dict(zip(TASK_AXES, (int(i) for i in index)))
+    t = ds[["S", "energy", "energy_stderr", "loss", "total_stderr", "rays", "seed", "seconds"]].isel(sel).load()
+    return simulation_dataset(
+        {k: t[k].values for k in ("S", "energy", "energy_stderr", "loss", "total_stderr")},
+        coords={a: float(t[a]) for a in TASK_AXES}, mu_a=ds["mu_a"].values,
+        rays=int(t["rays"]), seed=int(t["seed"]), seconds=float(t["seconds"]))
+
+
+def simulation_dataset(arrays: Mapping[str, np.ndarray], coords: Mapping[str, float], mu_a, rays: int,
+                       seed: int, seconds: float) -> xr.Dataset:
+    """A task's arrays in store layout → the Dataset format of fiberlab.simulate. S is taken at the
+    store's float32 precision, so a model metric computed from it is the same number whether it was
+    computed right after the simulation or later from the store."""
+    from .. import __version__
+
+    S = np.asarray(arrays["S"], dtype=np.float32).astype(np.float64)
+    ds = xr.Dataset(
+        {
+            "S": (("lobe", "mu_a", "theta_o", "phi"), np.moveaxis(S, 1, 0)),
+            "energy": (("lobe", "mu_a"), np.asarray(arrays["energy"], dtype=np.float64).T),
+            "energy_stderr": (("lobe", "mu_a"), np.asarray(arrays["energy_stderr"], dtype=np.float64).T),
+            "loss": (("mu_a",), np.asarray(arrays["loss"], dtype=np.float64)),
+            "total_stderr": (("mu_a",), np.asarray(arrays["total_stderr"], dtype=np.float64)),
+        },
+        coords={"lobe": list(LOBES), "mu_a": [float(m) for m in mu_a], **LatLong(*DEFAULT_RESOLUTION).coords()},
+    )
+    ds["S"].attrs.update(units="1/sr", long_name="scattering function S(theta_i, theta_o, phi)")
+    ds.attrs.update(kind="simulation", eta=float(coords["eta"]), beta=float(coords["beta"]),
+                    alpha=float(coords["alpha"]), theta_i=float(coords["theta_i"]), rays=int(rays),
+                    seed=int(seed), version=__version__, seconds=float(seconds), backend="llvm",
+                    source="suite")
+    return ds
+
+
+__all__ = ["MODELS", "VARIABLES", "create_store", "open_store", "task_status", "store_grid", "store_rays",
+           "write_task", "write_marker", "read_marker", "new_marker", "marker_path", "task_simulation",
+           "simulation_dataset"]
