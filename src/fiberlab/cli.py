@@ -223,13 +223,14 @@ def suite_run(
     """Simulate every pending task of the grid into STORE (done tasks are skipped); exit 1 if any task failed."""
     from .suite import grid as sgrid
     from .suite import store as sstore
-    from .suite.runner import default_metrics, run_suite
+    from .suite.runner import check_scheduler, default_metrics, run_suite
 
     g = sgrid.load_grid(grid)
     axes = {"eta": eta, "beta": beta, "alpha_deg": alpha_deg, "theta_i": theta_i, "mu_a": mu_a}
     g = g.subset(**{k: sgrid.parse_axis(v, "--" + k.replace("_", "-")) for k, v in axes.items() if v is not None})
     if drjit_threads is not None and drjit_threads < 1:
         raise FiberlabError(f"--drjit-threads must be >= 1, got {drjit_threads}")
+    check_scheduler(scheduler)
     metrics_fn = default_metrics() if metrics else None      # the hook: fails here, clearly, if absent
     n = parse_count(rays, "--rays")
     sstore.create_store(store, g, n)           # a mismatching existing store is an error before anything runs

@@ -74,6 +74,13 @@ def default_layout(workers: Optional[int] = None) -> tuple[int, int]:
     return workers, max(1, cores // workers)
 
 
+def check_scheduler(scheduler: Optional[str]) -> None:
+    """None (a LocalCluster), "serial" or a Dask scheduler address."""
+    if scheduler is not None and scheduler != "serial" and \
+            not str(scheduler).startswith(("tcp://", "tls://", "inproc://", "ucx://")):
+        raise FiberlabError(f"scheduler must be tcp://HOST:PORT (or 'serial'), got {scheduler!r}")
+
+
 def _combine_stderr(se_a, se_b, n_a: int, n_b: int) -> np.ndarray:
     """Standard error of the ray-weighted mean of two independent estimates."""
     n = n_a + n_b
@@ -249,11 +256,10 @@ def run_suite(grid: SuiteGrid, store_path, rays: int = 10_000_000, scheduler: Op
         raise FiberlabError(f"expected a SuiteGrid, got {type(grid).__name__}")
     rays = _check_rays(rays)
     store_path = Path(store_path)
+    check_scheduler(scheduler)
     if scheduler is None:
         workers, threads = default_layout(workers)
         drjit_threads = drjit_threads or threads
-    elif scheduler != "serial" and not str(scheduler).startswith(("tcp://", "tls://", "inproc://", "ucx://")):
-        raise FiberlabError(f"scheduler must be tcp://HOST:PORT (or 'serial'), got {scheduler!r}")
     st.create_store(store_path, grid, rays)
 
     status = st.task_status(store_path)

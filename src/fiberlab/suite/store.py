@@ -278,9 +278,12 @@ def simulation_dataset(arrays: Mapping[str, np.ndarray], coords: Mapping[str, fl
     S = np.asarray(arrays["S"], dtype=np.float32).astype(np.float64)
     ds = xr.Dataset(
         {
-            "S": (("lobe", "mu_a", "theta_o", "phi"), np.moveaxis(S, 1, 0)),
-            "energy": (("lobe", "mu_a"), np.asarray(arrays["energy"], dtype=np.float64).T),
-            "energy_stderr": (("lobe", "mu_a"), np.asarray(arrays["energy_stderr"], dtype=np.float64).T),
+            # contiguous, as fiberlab.simulate returns it: numpy's sums depend on memory layout,
+            # and a metric must not depend on where its input came from
+            "S": (("lobe", "mu_a", "theta_o", "phi"), np.ascontiguousarray(np.moveaxis(S, 1, 0))),
+            "energy": (("lobe", "mu_a"), np.ascontiguousarray(np.asarray(arrays["energy"], dtype=np.float64).T)),
+            "energy_stderr": (("lobe", "mu_a"),
+                              np.ascontiguousarray(np.asarray(arrays["energy_stderr"], dtype=np.float64).T)),
             "loss": (("mu_a",), np.asarray(arrays["loss"], dtype=np.float64)),
             "total_stderr": (("mu_a",), np.asarray(arrays["total_stderr"], dtype=np.float64)),
         },
