@@ -213,9 +213,10 @@ def test_a_killed_worker_changes_nothing(tmp_path, reference):
     report = box["report"]
     assert report.ok and report.ran == 4
     assert_same_store(path, reference)
-    killed_task = next(iter(victim_keys)).split("-")[3:7]        # fiberlab-suite-run-<ie>-<ib>-<ia>-<it>-...
-    marker = st.read_marker(path, "-".join(killed_task))
-    assert marker["status"] == "done" and marker["pid"] != pids[victim]   # redone by another process
+    # the tasks the killed worker held (key fiberlab-suite-run-<ie>-<ib>-<ia>-<it>-...) were redone
+    # by another process: at least the one it was running had not finished when it died
+    held = [st.read_marker(path, "-".join(k.split("-")[3:7])) for k in victim_keys]
+    assert any(m["status"] == "done" and m["pid"] != pids[victim] for m in held)
 
 
 def test_a_run_killed_with_sigkill_resumes_to_the_same_store(tmp_path, reference):

@@ -63,9 +63,9 @@ def cpu_count() -> int:
 def default_layout(workers: Optional[int] = None) -> tuple[int, int]:
     """(Dask workers, Dr.Jit threads per worker) for a LocalCluster on this machine, with
     workers × threads = cores so neither pool oversubscribes the other. Default: one worker per
-    core, each Dr.Jit single-threaded — measured faster than fewer workers with more Dr.Jit
-    threads, because a task's host-side work (tally conversion, noise floors, compression) is
-    serial and overlaps with the other workers' tracing (docs/suite.md, "Workers and threads")."""
+    core, each Dr.Jit single-threaded: a task's host-side work (tally conversion, noise floors,
+    compression) is serial and overlaps with the other workers' tracing; measured ~10 % faster
+    than 1 worker x 2 threads on 2 cores (docs/suite.md, "Workers and threads")."""
     cores = cpu_count()
     if workers is None:
         workers = cores
@@ -205,7 +205,8 @@ class SuiteReport:
     metrics_filled: int = 0             # done tasks whose metrics were filled by this run
     failed: list = field(default_factory=list)        # (key, description, error)
     metrics_failed: list = field(default_factory=list)
-    seconds: float = 0.0
+    seconds: float = 0.0               # wall time of the run
+    startup_seconds: float = 0.0       # of which starting or connecting to the cluster
     workers: int = 0
     drjit_threads: int = 0
 
@@ -313,6 +314,7 @@ def _run_distributed(jobs, store_path, mu_a, rays, metrics, scheduler, workers, 
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
+    t0 = time.perf_counter()
     try:
         if scheduler is None:
             # one Dask thread per worker: Dr.Jit keeps its own pool (drjit_threads) in each process
@@ -326,6 +328,7 @@ def _run_distributed(jobs, store_path, mu_a, rays, metrics, scheduler, workers, 
                 raise FiberlabError(f"cannot connect to the Dask scheduler {scheduler}: {e}") from None
         with client:
             info = client.scheduler_info()["workers"]
+            report.startup_seconds = time.perf_counter() - t0
             report.workers, report.drjit_threads = len(info), drjit_threads or 0
             by_future = {}
             for kind, task in jobs:
