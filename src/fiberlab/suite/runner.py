@@ -44,7 +44,7 @@ def default_metrics() -> Metrics:
     try:
         from ..analysis.metrics import model_metrics
     except ImportError as e:
-        if getattr(e, "name", None) in ("fiberlab.analysis.metrics", None) or "model_metrics" in str(e):
+        if getattr(e, "name", None) == "fiberlab.analysis.metrics" or "model_metrics" in str(e):
             raise FiberlabError("metrics requested but fiberlab.analysis.metrics.model_metrics is not "
                                 "available in this installation; run with --no-metrics (a later "
                                 "`suite run` with metrics fills them in)") from None
