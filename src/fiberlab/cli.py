@@ -282,7 +282,7 @@ def main():
     try:
         app()
     except FiberlabError as e:
-        console.print(f"[red]error:[/red] {e}")
+        console.print(f"[red]error:[/red] {e}", soft_wrap=True, markup=True, highlight=False)
         sys.exit(2)
 
 
