@@ -48,10 +48,19 @@ def cuda_available() -> bool:
     return bool(dr.has_backend(dr.JitBackend.CUDA))
 
 
+def plain(backend: str) -> str:
+    """The backend without automatic differentiation ('llvm_ad' -> 'llvm'): tables and other
+    precomputed data are built there and only converted to the caller's array type."""
+    return backend[:-3] if backend.endswith("_ad") else backend
+
+
 def arrays(backend: str = "llvm"):
-    """The Dr.Jit array namespace for ``backend`` ('llvm', 'cuda', or 'auto' = CUDA when present)."""
+    """The Dr.Jit array namespace for ``backend``: 'llvm', 'cuda', 'auto' (CUDA when present), or
+    'llvm_ad' / 'cuda_ad' (the differentiable arrays, e.g. of Mitsuba's ``*_ad_*`` variants)."""
     import drjit as dr
 
+    if backend in ("llvm_ad", "cuda_ad"):
+        return getattr(arrays(plain(backend)), "ad")
     if backend == "auto":
         backend = "cuda" if cuda_available() else "llvm"
     if backend == "cuda":

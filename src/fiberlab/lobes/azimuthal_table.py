@@ -167,7 +167,7 @@ class AzimuthalTable:
         self.grids = grids
         self.orders = [p for p, _ in self.terms if p in grids]
         self.quadrature_orders = [p for p, _ in self.terms if p not in grids]
-        F64 = _backend.arrays(backend).Float64
+        F64 = _backend.arrays(_backend.plain(backend)).Float64
         chunks = []
         for p, v in self.terms:
             if p not in grids:
@@ -340,7 +340,7 @@ def table_errors(table: AzimuthalTable, orders: Sequence[int], theta_d, oversamp
     phi: ``oversample`` points per cell of the finest of those orders' phi grids, over [0, pi]. The
     reference is the float64 quadrature. Returns {"l1": (channel, theta_d), "max": (channel,
     theta_d), "energy": (channel, theta_d)} with energy = |int N_table / int N_quad - 1|."""
-    F64 = _backend.arrays(table.backend).Float64
+    F64 = _backend.arrays(_backend.plain(table.backend)).Float64
     n_phi = max(table.grids[p][0] for p in orders)
     x = np.linspace(0.0, math.pi, oversample * (n_phi - 1) + 1)
     td = np.asarray(theta_d, dtype=np.float64)

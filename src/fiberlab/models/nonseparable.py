@@ -57,7 +57,7 @@ _TT_GUESS_SHAPE = (1025, 65)
 def _tt_guess_table(eta: float, backend: str):
     """gamma_i(target, cos theta_d) of h_from_phi_tt (float64, 12-step safeguarded Newton) on a
     (_TT_GUESS_SHAPE) grid, as a numpy array; the start of the table path's short Newton solve."""
-    F64 = _backend.arrays(backend).Float64
+    F64 = _backend.arrays(_backend.plain(backend)).Float64
     n_phi, n_cos = _TT_GUESS_SHAPE
     t = np.linspace(0.0, 2.0 * math.pi, n_phi)
     t[-1] = np.nextafter(2.0 * math.pi, 0.0)

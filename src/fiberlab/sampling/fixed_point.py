@@ -194,11 +194,22 @@ class PdfTables:
         return out
 
 
+_PDF_TABLES: dict = {}
+_PDF_TABLES_SIZE = 16
+
+
 def pdf_tables(model) -> PdfTables:
-    """The model's :class:`PdfTables`, built on first use."""
+    """The model's :class:`PdfTables`, built on first use and shared by models of the same material
+    (they depend on eta, beta, mu_a, the node count and the orders only; a small LRU cache)."""
     t = getattr(model, "_pdf_tables", None)
     if t is None:
-        t = model._pdf_tables = PdfTables(model)
+        f = model.fiber
+        key = (f.eta, f.beta, tuple(f.mu_a), model.n_nodes, orders(model), model.backend, model.Float)
+        t = _PDF_TABLES.pop(key, None) or PdfTables(model)
+        _PDF_TABLES[key] = t
+        while len(_PDF_TABLES) > _PDF_TABLES_SIZE:
+            _PDF_TABLES.pop(next(iter(_PDF_TABLES)))
+        model._pdf_tables = t
     return t
 
 

@@ -1,0 +1,211 @@
+"""The Mitsuba 3 plugins ``fiberlab_nonsep`` / ``fiberlab_deon2011`` (fiberlab.render.plugins).
+
+* wiring: the plugin's eval and pdf are the library model's at the same directions after the frame
+  change (Mitsuba tangent = local y); channels in RGB order;
+* sampling through Mitsuba's own BSDF adapter: chi-square of sample against pdf (mitsuba.chi2), the
+  sample weight's mean equals the BSDF's albedo integrated independently by uniform sphere sampling;
+* robustness: random and grazing incidences give finite, non-negative weights and pdfs;
+* parameters: errors are clear; traverse/update rebuilds the model;
+* a curve render in the default (recorded, symbolic) mode is finite and repeatable.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import fiberlab as fl
+from fiberlab.errors import FiberlabError
+
+MATERIAL = {"beta": 0.3, "alpha": 2.0, "sigma_a": {"type": "rgb", "value": [0.2, 0.5, 1.0]}}
+
+
+@pytest.fixture(scope="module")
+def mi():
+    import fiberlab.mitsuba as flm
+    import mitsuba
+
+    mitsuba.set_variant("llvm_ad_rgb")
+    flm.register()
+    return mitsuba
+
+
+def _directions(n, rng, grazing=False):
+    w = rng.normal(size=(3, n))
+    if grazing:                      # within 1e-3 rad of the fiber axis (Mitsuba local y)
+        w[1] = np.sign(w[1]) * 1e3
+    return (w / np.linalg.norm(w, axis=0)).astype(np.float32)
+
+
+def _model(name, **extra):
+    f = fl.Fiber(eta=1.55, beta=0.3, alpha=fl.deg(2.0), mu_a=[0.2, 0.5, 1.0])
+    return fl.models.get(name, f, **extra)
+
+
+@pytest.mark.parametrize("name", ["nonsep", "deon2011"])
+def test_eval_and_pdf_are_the_library_model(mi, name):
+    import drjit as dr
+
+    bsdf = mi.load_dict({"type": f"fiberlab_{name}", **MATERIAL})
+    rng = np.random.default_rng(1)
+    wi, wo = _directions(2000, rng), _directions(2000, rng)
+    si = dr.zeros(mi.SurfaceInteraction3f, wi.shape[1])
+    si.wi = mi.Vector3f(wi)
+    ctx = mi.BSDFContext()
+    value = np.asarray(bsdf.eval(ctx, si, mi.Vector3f(wo)))
+    pdf = np.asarray(bsdf.pdf(ctx, si, mi.Vector3f(wo)))
+    v2, p2 = (np.asarray(a) for a in bsdf.eval_pdf(ctx, si, mi.Vector3f(wo)))
+    model = _model(name)
+    F = model.Float
+    fw = lambda w: (F(w[1]), F(w[0]), F(w[2]))          # noqa: E731  Mitsuba (x, y, z) -> fiberlab (y, x, z)
+    ref = np.array([np.asarray(c) for c in model.eval(fw(wi), fw(wo))])
+    ref_pdf = np.asarray(model.pdf(fw(wi), fw(wo)))
+    np.testing.assert_allclose(value, ref, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(pdf, ref_pdf, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(v2, ref, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(p2, ref_pdf, rtol=1e-5, atol=1e-7)
+    # RGB = the mu_a channels in order: more absorption, less transmission
+    assert value[0].sum() > value[1].sum() > value[2].sum()
+
+
+def _adapter_test(mi, name, wi, material, samples=400_000):
+    import mitsuba.chi2 as mchi2
+
+    wi = np.array(wi) / np.linalg.norm(wi)
+    sample, pdf = mchi2.BSDFAdapter(f"fiberlab_{name}", {"type": f"fiberlab_{name}", **material},
+                                    wi=mi.ScalarVector3f(*wi))
+    test = mchi2.ChiSquareTest(domain=mchi2.SphericalDomain(), sample_func=sample, pdf_func=pdf,
+                               sample_dim=3, sample_count=samples, res=24, ires=8, seed=3)
+    ok = test.run()
+    h, p = np.asarray(test.histogram, dtype=np.float64), np.asarray(test.pdf, dtype=np.float64)
+    h, p = h / h.sum(), p / p.sum()
+    l1 = float(np.abs(h - p).sum())
+    noise = float(math.sqrt(2 / math.pi) * np.sqrt(np.maximum(p, 0) / samples).sum())   # E|hist - p| per cell
+    return ok, l1, noise, test.messages
+
+
+@pytest.mark.parametrize("wi", [(0.3, 0.5, 0.812), (0.1, -0.9, 0.42)])
+def test_deon2011_passes_chi2_through_mitsubas_bsdf_adapter(mi, wi, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)                 # Mitsuba writes chi2_data.py on failure
+    ok, _, _, messages = _adapter_test(mi, "deon2011", wi, MATERIAL)
+    assert ok, messages
+
+
+@pytest.mark.parametrize("beta,wi", [(0.3, (0.3, 0.5, 0.812)), (0.1, (0.866, 0.5, 0.0))])
+def test_nonsep_through_mitsubas_bsdf_adapter_within_the_residual(mi, beta, wi, tmp_path, monkeypatch):
+    """The paper's pdf omits the Jacobian of the fixed-point iteration (its Appendix A residual), so
+    a strict chi-square rejects nonsep at 4e5 samples; its size, |histogram - pdf| summed over the
+    cells, was measured at 1.2-3.5 % above the Monte Carlo noise floor for beta 0.1-0.3 (docs/sampling.md).
+    A frame or weight error gives O(1)."""
+    monkeypatch.chdir(tmp_path)
+    material = {**MATERIAL, "beta": beta}
+    _, l1, noise, messages = _adapter_test(mi, "nonsep", wi, material)
+    assert l1 <= noise + 0.045, (l1, noise, messages)
+
+
+@pytest.mark.parametrize("name,bias", [("deon2011", 0.003), ("nonsep", 0.025)])
+def test_sample_weights_integrate_the_bsdf(mi, name, bias):
+    """E[weight] of the plugin's samples = ∫ S dω_o (lat-long quadrature of the model), per channel,
+    within 4σ plus the sampler's bias: deon2011's sampler is exact (the 0.3 % is the pdf table's
+    interpolation), nonsep's pdf omits the paper's residual term, which biases eval/pdf weights by
+    +1.2-1.6 % at this incidence (docs/sampling.md)."""
+    import drjit as dr
+    from sampling_harness import quadrature_integral
+
+    bsdf = mi.load_dict({"type": f"fiberlab_{name}", **MATERIAL})
+    wi = np.array([0.2, 0.6, 0.77]) / np.linalg.norm([0.2, 0.6, 0.77])     # Mitsuba frame: sin θ_i = 0.6
+    rng = np.random.default_rng(5)
+    n = 400_000
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wi = mi.Vector3f(*[np.full(n, c, np.float32) for c in wi])
+    bs, w = bsdf.sample(mi.BSDFContext(), si, mi.Float(rng.random(n, dtype=np.float32)),
+                        mi.Point2f(rng.random((2, n), dtype=np.float32)))
+    w = np.asarray(w, dtype=np.float64)
+    assert np.isfinite(w).all() and (w >= 0).all()
+    ref = quadrature_integral(_model(name), math.asin(wi[1]))
+    for c in range(3):
+        mean, se = w[c].mean(), w[c].std() / math.sqrt(n)
+        assert abs(mean - ref[c]) < 4 * se + bias * ref[c], (c, mean, ref[c], se)
+
+
+@pytest.mark.parametrize("name", ["nonsep", "deon2011"])
+def test_random_and_grazing_incidence_is_finite(mi, name):
+    import drjit as dr
+
+    bsdf = mi.load_dict({"type": f"fiberlab_{name}", "beta": 0.05, "alpha": -3.0, "eumelanin": 0.5})
+    ctx = mi.BSDFContext()
+    rng = np.random.default_rng(9)
+    for grazing in (False, True):
+        n = 200_000
+        wi = _directions(n, rng, grazing)
+        si = dr.zeros(mi.SurfaceInteraction3f, n)
+        si.wi = mi.Vector3f(wi)
+        bs, w = bsdf.sample(ctx, si, mi.Float(rng.random(n, dtype=np.float32)),
+                            mi.Point2f(rng.random((2, n), dtype=np.float32)))
+        w, pdf = np.asarray(w), np.asarray(bs.pdf)
+        assert np.isfinite(w).all() and (w >= 0).all() and np.isfinite(pdf).all() and (pdf >= 0).all()
+        v = np.asarray(bsdf.eval(ctx, si, mi.Vector3f(_directions(n, rng))))
+        assert np.isfinite(v).all() and (v >= 0).all()
+
+
+@pytest.mark.parametrize("props,message", [
+    ({"type": "fiberlab_nonsep", "eta": 1.0}, "eta"),
+    ({"type": "fiberlab_nonsep", "beta": 0.0}, "beta"),
+    ({"type": "fiberlab_deon2011", "widths": "printed"}, "widths"),
+    ({"type": "fiberlab_nonsep", "widths": "exact"}, "widths"),
+    ({"type": "fiberlab_nonsep", "eumelanin": 1.0, "sigma_a": {"type": "rgb", "value": 0.5}}, "either"),
+    ({"type": "fiberlab_nonsep", "eumelanin": -1.0}, "melanin"),
+    ({"type": "fiberlab_nonsep", "iterations": 0}, "iterations"),
+])
+def test_bad_parameters_are_clear_errors(mi, props, message):
+    with pytest.raises(Exception, match=message):
+        mi.load_dict(props)
+
+
+def test_traverse_and_update_rebuild_the_model(mi):
+    import drjit as dr
+
+    bsdf = mi.load_dict({"type": "fiberlab_deon2011", **MATERIAL})
+    params = mi.traverse(bsdf)
+    assert set(params.keys()) >= {"eta", "beta", "alpha", "sigma_a"}
+    params["sigma_a"] = mi.Color3f(0.0, 0.0, 0.0)
+    params.update()
+    rng = np.random.default_rng(2)
+    wi, wo = _directions(500, rng), _directions(500, rng)
+    si = dr.zeros(mi.SurfaceInteraction3f, 500)
+    si.wi = mi.Vector3f(wi)
+    value = np.asarray(bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(wo)))
+    np.testing.assert_allclose(value[0], value[2], rtol=1e-6)        # no absorption: grey
+    assert value[0].sum() > 0
+
+
+def test_curve_render_is_finite_and_repeatable(mi, tmp_path):
+    from fiberlab.render import curve_shape, hair_patch
+
+    strands = hair_patch("wavy", strands=60, seed=2)
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "path", "max_depth": 12},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0.5, 2.2], target=[0, 0.5, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 24, "height": 24}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+        "hair": curve_shape(strands, tmp_path / "h.txt", bsdf={"type": "fiberlab_nonsep", **MATERIAL}),
+    })
+    a = np.asarray(mi.render(scene, spp=4, seed=7))
+    b = np.asarray(mi.render(scene, spp=4, seed=7))
+    assert np.isfinite(a).all() and (a >= 0).all()
+    np.testing.assert_array_equal(a, b)
+    assert a.std() > 0                      # the hair is in the picture
+
+
+def test_register_needs_an_rgb_variant():
+    import fiberlab.mitsuba as flm
+    import mitsuba
+
+    previous = mitsuba.variant()
+    try:
+        with pytest.raises(FiberlabError, match="RGB"):
+            flm.register("scalar_spectral")
+    finally:
+        mitsuba.set_variant(previous or "llvm_ad_rgb")
