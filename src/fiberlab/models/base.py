@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import drjit as dr
 import numpy as np
 import xarray as xr
 
@@ -79,31 +80,45 @@ class FiberModel:
         in sin theta), which is what the simulator's histogram estimates; set supersample=1 for
         the value at the bin centre.
         """
+        theta_i, g, th, ph = self._image_grid(theta_i, resolution, supersample)
+        n_theta, n_phi, k = g.n_theta, g.n_phi, th.shape[1]
+        # points ordered (theta bin, phi bin, theta sub, phi sub): each bin's k^2 points are
+        # contiguous, so the bin average is one block sum inside the kernel (k^2 less data to numpy)
+        shape = (n_theta, n_phi, k, k)
+        TH = np.broadcast_to(th[:, None, :, None], shape)
+        PH = np.broadcast_to(ph[None, :, None, :], shape)
+        F = self.Float
+        vals = self.lobes(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()))
+        n_mu = len(self.fiber.mu_a)
+        S = np.zeros((len(LOBES), n_mu, n_theta, n_phi))
+        for li, name in enumerate(LOBES):
+            if name not in vals:
+                continue
+            means = [dr.block_sum(vals[name][c], k * k) * (1.0 / (k * k)) if k > 1 else vals[name][c]
+                     for c in range(n_mu)]
+            dr.eval(means)
+            for c in range(n_mu):
+                S[li, c] = np.asarray(means[c], dtype=np.float64).reshape(n_theta, n_phi)
+        return self._image_dataset(S, g, theta_i)
+
+    def _image_grid(self, theta_i, resolution, supersample):
+        """(theta_i, grid, theta sub-samples (n_theta, k), phi sub-samples (n_phi, k)) of :meth:`image`:
+        k points per bin and axis, uniform in phi and in sin theta (equal solid angle)."""
         theta_i = check_theta("theta_i", theta_i)
         n_phi, n_theta = check_resolution(resolution)
         g = LatLong(n_phi, n_theta)
         k = max(1, int(supersample))
-        # sub-sample positions: uniform in phi, uniform in sin(theta) (equal solid angle)
         sub = (np.arange(k) + 0.5) / k
         pe, te = g.phi_edges, np.sin(g.theta_edges)
-        ph = (pe[:-1, None] + np.diff(pe)[:, None] * sub[None, :]).ravel()            # n_phi*k
-        st = (te[:-1, None] + np.diff(te)[:, None] * sub[None, :]).ravel()            # n_theta*k
-        th = np.arcsin(np.clip(st, -1, 1))
-        TH, PH = np.meshgrid(th, ph, indexing="ij")                                    # (n_theta*k, n_phi*k)
-        F = self.Float
-        vals = self.lobes(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()))
-        lobes = [l for l in LOBES]
-        n_mu = len(self.fiber.mu_a)
-        S = np.zeros((len(lobes), n_mu, n_theta, n_phi))
-        for li, name in enumerate(lobes):
-            if name not in vals:
-                continue
-            for c in range(n_mu):
-                a = np.asarray(vals[name][c], dtype=np.float64).reshape(n_theta, k, n_phi, k)
-                S[li, c] = a.mean(axis=(1, 3))
+        ph = pe[:-1, None] + np.diff(pe)[:, None] * sub[None, :]
+        st = te[:-1, None] + np.diff(te)[:, None] * sub[None, :]
+        return theta_i, g, np.arcsin(np.clip(st, -1, 1)), ph
+
+    def _image_dataset(self, S: np.ndarray, g: LatLong, theta_i: float) -> xr.Dataset:
+        """The Dataset of :meth:`image` from bin averages S (lobe, mu_a, theta_o, phi)."""
         ds = xr.Dataset(
             {"S": (("lobe", "mu_a", "theta_o", "phi"), S)},
-            coords={"lobe": list(lobes), "mu_a": list(self.fiber.mu_a), **g.coords()},
+            coords={"lobe": list(LOBES), "mu_a": list(self.fiber.mu_a), **g.coords()},
         )
         w = g.solid_angle[None, None, :, None]
         ds["energy"] = (("lobe", "mu_a"), (S * w).sum(axis=(2, 3)))

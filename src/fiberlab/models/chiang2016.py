@@ -57,6 +57,7 @@ import numpy as np
 from ..errors import FiberlabError
 from ..fiber import Fiber
 from ..frame import eta_perp, wrap_pi
+from ..grid import LOBES
 from ..lobes.azimuthal import attenuation, attenuation_residual, azimuthal_shift
 from ..lobes.longitudinal import longitudinal_scattering
 from ..special import gauss_legendre
@@ -365,18 +366,7 @@ class Chiang2016(FiberModel):
         acc = [[dr.zeros(F, n) for _ in range(n_ch)] for _ in range(P_MAX)]
 
         if uniform:
-            A_tab, Phi_tab = self._terms(F(cast(np.full(K + pad, ti_np[0]))), H)
-            A_tab = [[a * W for a in row] for row in A_tab]
-            dr.eval(A_tab, Phi_tab)
-            rest = [dr.sum(a) for a in A_tab[3]]
-            for k0 in range(0, K + pad, chunk):
-                base = dr.opaque(UInt, k0)
-                for j in range(chunk):
-                    idx = base + j
-                    for p in range(P_MAX):
-                        N = self._N(ph, dr.gather(F, Phi_tab[p], idx))
-                        acc[p] = [s + dr.gather(F, A_tab[p][c], idx) * N for c, s in enumerate(acc[p])]
-                dr.eval(acc, rest)
+            acc, rest = self._azimuthal_uniform(float(ti_np[0]), ph)
         else:
             # lane = point * Kc + node: one trace per block, reduced with block_sum
             full = lambda x: x if dr.width(x) == n else dr.zeros(F, n) + x
@@ -404,6 +394,62 @@ class Chiang2016(FiberModel):
         if n > 1:
             out = {k: [v if dr.width(v) == n else dr.zeros(F, n) + v for v in vals] for k, vals in out.items()}
         return out
+
+    def _azimuthal_uniform(self, theta_i: float, phi):
+        """The h-integrals 1/2 int A_p(h) N_p(phi - Phi(p, h)) dh (p = 0..2, per channel) and
+        1/2 int A_3(h) dh at one arrival angle theta_i: A_p and Phi are tabulated once over the
+        nodes, then gathered in unrolled batches of 8 nodes (one cached kernel per batch).
+        Returns (acc[p][channel] of phi's width, rest[channel])."""
+        F = self.Float
+        n = dr.width(phi)
+        hk, wk = self.quadrature()
+        K = len(hk)
+        n_ch = len(self.fiber.mu_a)
+        UInt = self.mod.UInt32
+        cast = (lambda a: a.astype(np.float32)) if self.dtype == "float32" else (lambda a: a)
+        chunk = 8
+        pad = (-K) % chunk
+        H = F(cast(np.concatenate([hk, np.zeros(pad)])))
+        W = F(cast(np.concatenate([wk, np.zeros(pad)])))
+        acc = [[dr.zeros(F, n) for _ in range(n_ch)] for _ in range(P_MAX)]
+        A_tab, Phi_tab = self._terms(F(cast(np.full(K + pad, theta_i))), H)
+        A_tab = [[a * W for a in row] for row in A_tab]
+        dr.eval(A_tab, Phi_tab)
+        rest = [dr.sum(a) for a in A_tab[3]]
+        for k0 in range(0, K + pad, chunk):
+            base = dr.opaque(UInt, k0)
+            for j in range(chunk):
+                idx = base + j
+                for p in range(P_MAX):
+                    N = self._N(phi, dr.gather(F, Phi_tab[p], idx))
+                    acc[p] = [s + dr.gather(F, A_tab[p][c], idx) * N for c, s in enumerate(acc[p])]
+            dr.eval(acc, rest)
+        return acc, rest
+
+    def image(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
+        """:meth:`FiberModel.image`, computed on the two axes separately. At one theta_i the far
+        field factors exactly, S_p(theta_o, phi) = M_p(theta_i, theta_o) x 1/2 int A_p N_p dh (phi)
+        (A_p and Phi depend on theta_i and h only), and on the tensor grid of sub-samples the bin
+        average of a product of a theta factor and a phi factor is the product of their 1-D bin
+        averages. Same numbers as the 2-D path (to float rounding) at ~n_theta times fewer
+        h-integrals; the speed that makes chiang2016 affordable over the suite's whole grid."""
+        theta_i, g, th, ph = self._image_grid(theta_i, resolution, supersample)
+        k = th.shape[1]
+        F = self.Float
+        cast = (lambda a: a.astype(np.float32)) if self.dtype == "float32" else (lambda a: a)
+        acc, rest = self._azimuthal_uniform(theta_i, F(cast(ph.ravel())))
+        to = F(cast(th.ravel()))
+        ti = F(cast(np.full(th.size, theta_i)))
+        row = lambda x: np.asarray(x, dtype=np.float64).reshape(-1, k).mean(axis=1)   # noqa: E731
+        M = [row(self._M(p, ti, to)) for p in range(P_MAX + 1)]
+        n_mu = len(self.fiber.mu_a)
+        S = np.zeros((len(LOBES), n_mu, g.n_theta, g.n_phi))
+        for p, name in enumerate(("R", "TT", "TRT")):
+            for c in range(n_mu):
+                S[LOBES.index(name), c] = M[p][:, None] * row(acc[p][c])[None, :]
+        for c in range(n_mu):
+            S[LOBES.index("rest"), c] = (M[3] * (float(rest[c][0]) / (2.0 * math.pi)))[:, None]
+        return self._image_dataset(S, g, theta_i)
 
     # -- sampling (fiberlab.sampling.chiang2016) ----------------------------------------------------
     sample_dimensions = 4

@@ -1,0 +1,145 @@
+"""Every model against one simulation: the suite's per-task metrics (docs/report.md).
+
+:func:`model_metrics` images each model of :data:`MODELS` on the simulation's grid, all absorption
+values as channels of one image, and measures it against the simulation with
+:func:`fiberlab.analysis.measures.measure_images` -- the same function that gives the store's noise
+floors, so a model error and its floor are comparable number for number.
+
+=====================  ========================================================================
+``nonsep``             the paper's model, default (derived) widths
+``nonsep_printed``     the paper's model with the widths as printed (``widths="printed"``)
+``deon2011``           d'Eon et al. 2011 (constant widths and shifts from beta and alpha)
+``chiang2016``         Chiang et al. 2016 as pbrt-v4 / Mitsuba 3 implement it
+``bestfit_separable``  d'Eon 2011 with cone and width of R, TT, TRT fitted to this simulation
+                       (:mod:`fiberlab.analysis.bestfit`)
+=====================  ========================================================================
+
+A model that cannot be evaluated for the fiber (its constructor raises FiberlabError, e.g. eta <= 1)
+gets NaN metrics.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Sequence
+
+import numpy as np
+import xarray as xr
+
+from ..errors import FiberlabError
+from ..grid import LOBES, LatLong
+from .bestfit import AzimuthalOnly, BestFit, fit_separable
+from .compare import fiber_of
+from .measures import LOBES_TOTAL, MEASURES, measure_images
+
+__all__ = ["MODELS", "MODEL_SPECS", "model_metrics", "model_images", "supersample_for", "sim_images"]
+
+MODELS = ("nonsep", "nonsep_printed", "deon2011", "chiang2016", "bestfit_separable")
+#: registry name and options of each analytic model in MODELS (bestfit_separable is fitted)
+MODEL_SPECS = {
+    "nonsep": ("nonsep", {}),
+    "nonsep_printed": ("nonsep", {"widths": "printed"}),
+    "deon2011": ("deon2011", {}),
+    "chiang2016": ("chiang2016", {}),
+}
+#: image sub-samples per bin and axis, by the narrowest lobe std relative to the theta_o bin
+#: (docs/report.md "image resolution": the measured discretisation error of each choice)
+SUPERSAMPLE_STEPS = ((0.5, 3), (0.25, 4), (0.0, 6))
+
+
+def supersample_for(fiber, n_theta: int) -> int:
+    """Sub-samples per bin and axis for the model images of ``fiber``: 3 while the narrowest
+    lobe (TT, std (eta - 1) beta; R sqrt(2) beta) is at least half a theta_o bin wide, more below."""
+    sigma = min(abs(fiber.eta - 1.0), math.sqrt(2.0)) * fiber.beta
+    ratio = sigma / (math.pi / n_theta)
+    for threshold, k in SUPERSAMPLE_STEPS:
+        if ratio >= threshold:
+            return k
+    return SUPERSAMPLE_STEPS[-1][1]
+
+
+def sim_images(sim: xr.Dataset) -> np.ndarray:
+    """The simulation's S as (mu_a, lobe, theta_o, phi), float64, lobes in grid.LOBES order."""
+    return np.asarray(sim["S"].sel(lobe=list(LOBES)).transpose("mu_a", "lobe", "theta_o", "phi").values,
+                      dtype=np.float64)
+
+
+def _image(model, theta_i: float, res, k: int) -> np.ndarray:
+    img = model.image(theta_i, resolution=res, supersample=k)
+    return img["S"].sel(lobe=list(LOBES)).transpose("mu_a", "lobe", "theta_o", "phi").values
+
+
+def model_images(sim: xr.Dataset, models: Sequence[str] = MODELS, supersample: int | None = None,
+                 seconds: dict | None = None) -> tuple[dict[str, np.ndarray | None], BestFit | None]:
+    """Each model's image on ``sim``'s grid and absorption values, {name: (mu_a, lobe, theta_o,
+    phi) or None where the model cannot be evaluated}, and the best fit (or None).
+
+    ``seconds``, if given, receives the wall time of each model (the best fit's includes its
+    azimuthal image and the fit, not the d'Eon 2011 image it reuses).
+    """
+    for name in models:
+        if name not in MODELS:
+            raise FiberlabError(f"unknown suite model {name!r}; available: {', '.join(MODELS)}")
+    from .. import models as _models
+
+    fib = fiber_of(sim)
+    theta_i = float(sim.attrs["theta_i"])
+    grid = LatLong(sim.sizes["phi"], sim.sizes["theta_o"])
+    res = (grid.n_phi, grid.n_theta)
+    k = supersample_for(fib, grid.n_theta) if supersample is None else int(supersample)
+    seconds = {} if seconds is None else seconds
+    wanted = list(models)
+    if "bestfit_separable" in wanted and "deon2011" not in wanted:
+        wanted.insert(0, "deon2011")
+    out: dict[str, np.ndarray | None] = {}
+    for name in wanted:
+        if name == "bestfit_separable":
+            continue
+        reg, opts = MODEL_SPECS[name]
+        t0 = time.perf_counter()
+        try:
+            out[name] = _image(_models.get(reg, fib, **opts), theta_i, res, k)
+        except FiberlabError:
+            out[name] = None
+        seconds[name] = time.perf_counter() - t0
+    fit = None
+    if "bestfit_separable" in models:
+        t0 = time.perf_counter()
+        if out["deon2011"] is None:
+            out["bestfit_separable"] = None
+        else:
+            az = _image(AzimuthalOnly(fib), theta_i, res, k)[:, :3]
+            fit = fit_separable(sim_images(sim), az, out["deon2011"], theta_i, fib, grid)
+            out["bestfit_separable"] = fit.image
+        seconds["bestfit_separable"] = time.perf_counter() - t0
+    return {m: out[m] for m in models}, fit
+
+
+def model_metrics(sim: xr.Dataset, models: Sequence[str] = MODELS, supersample: int | None = None,
+                  seconds: dict | None = None) -> xr.DataArray:
+    """Every measure of every model against ``sim`` (the format fiberlab.simulate returns).
+
+    Returns a DataArray (model, measure, mu_a, lobe_total) with the coordinates of the suite store;
+    NaN where a model cannot be evaluated. attrs: ``supersample`` and ``seconds_<model>``.
+    """
+    if "S" not in sim or "theta_i" not in sim.attrs:
+        raise FiberlabError("model_metrics needs a simulation dataset (S and the theta_i attribute)")
+    seconds = {} if seconds is None else seconds
+    fib = fiber_of(sim)
+    k = supersample_for(fib, sim.sizes["theta_o"]) if supersample is None else int(supersample)
+    images, _ = model_images(sim, models, k, seconds)
+    ref = sim_images(sim)
+    grid = LatLong(sim.sizes["phi"], sim.sizes["theta_o"])
+    shape = (len(MEASURES), ref.shape[0], len(LOBES_TOTAL))
+    values = []
+    for name in models:
+        img = images[name]
+        values.append(np.full(shape, np.nan) if img is None else measure_images(img, ref, grid))
+    da = xr.DataArray(np.stack(values), dims=("model", "measure", "mu_a", "lobe_total"),
+                      coords={"model": list(models), "measure": list(MEASURES),
+                              "mu_a": sim.mu_a.values, "lobe_total": list(LOBES_TOTAL)},
+                      name="metrics")
+    da.attrs["supersample"] = k
+    for name, s in seconds.items():
+        da.attrs[f"seconds_{name}"] = float(s)
+    return da
