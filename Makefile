@@ -24,7 +24,8 @@ demo: setup
 	$(PY) -m fiberlab.demo demo
 
 test: setup
-	$(PY) -m pytest -q
+	@# the report test loads the HTML report in headless Chromium (scripts/chromium.sh installs it)
+	FIBERLAB_CHROMIUM="$$(scripts/chromium.sh || true)" $(PY) -m pytest -q
 
 test-slow: setup
 	$(PY) -m pytest -q -m slow

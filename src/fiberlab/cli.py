@@ -199,6 +199,26 @@ def bench(
     run(what, rays=n, out=Console(soft_wrap=True))
 
 
+# --- the validation suite (`fiberlab suite ...`; run/status live beside report in this sub-app) ---
+suite_app = typer.Typer(no_args_is_help=True, help="the validation suite: run the grid, its status, the report")
+app.add_typer(suite_app, name="suite")
+
+
+@suite_app.command("report")
+def suite_report(
+    store: Path = typer.Argument(..., help="a suite store (.zarr directory from `fiberlab suite run`)"),
+    output: Path = typer.Option(..., "-o", "--output", help="directory for index.html and its PNGs"),
+    fig7_samples: str = typer.Option("1e6", "--fig7-samples", help="model.sample draws per Fig. 7 row"),
+):
+    """Static HTML report: the paper's Figs. 2-5 and 7, error maps, headline table, provenance."""
+    from .analysis.report import build_report
+
+    n = parse_count(fig7_samples, "--fig7-samples")
+    with console.status("report") as st:
+        page = build_report(store, output, progress=lambda step: st.update(f"report: {step}"), fig7_samples=n)
+    console.print(f"wrote {page}")
+
+
 def main():
     try:
         app()

@@ -44,12 +44,13 @@ MODEL_SPECS = {
 }
 #: image sub-samples per bin and axis, by the narrowest lobe std relative to the theta_o bin
 #: (docs/report.md "image resolution": the measured discretisation error of each choice)
-SUPERSAMPLE_STEPS = ((0.5, 3), (0.25, 4), (0.0, 6))
+SUPERSAMPLE_STEPS = ((1.5, 2), (0.5, 3), (0.25, 4), (0.0, 6))
 
 
 def supersample_for(fiber, n_theta: int) -> int:
-    """Sub-samples per bin and axis for the model images of ``fiber``: 3 while the narrowest
-    lobe (TT, std (eta - 1) beta; R sqrt(2) beta) is at least half a theta_o bin wide, more below."""
+    """Sub-samples per bin and axis for the model images of ``fiber``, from the narrowest lobe's
+    std (TT: (eta - 1) beta; R: sqrt(2) beta) in theta_o bins: 2 from 1.5 bins, 3 from half a bin,
+    4 from a quarter, 6 below (SUPERSAMPLE_STEPS)."""
     sigma = min(abs(fiber.eta - 1.0), math.sqrt(2.0)) * fiber.beta
     ratio = sigma / (math.pi / n_theta)
     for threshold, k in SUPERSAMPLE_STEPS:
