@@ -22,6 +22,7 @@ from fiberlab.analysis.measures import LOBES_TOTAL, MEASURES, combine_halves, no
 from fiberlab.analysis.metrics import MODELS, model_metrics, sim_images
 from fiberlab.grid import LOBES, LatLong
 from fiberlab.simulator import LOSS_CAUSES
+from fiberlab.suite.store import KIND
 
 TASK = ("eta", "beta", "alpha", "theta_i")
 
@@ -89,8 +90,9 @@ def build_store(path, eta=(1.55,), beta=(0.04,), alpha_deg=(-2.0,), theta_i=(0.5
          "rays": (T, rays_a), "seed": (T, seed_a), "seconds": (T, secs)},
         coords={**axes, "mu_a": list(mu_a), "lobe": list(LOBES), "lobe_total": list(LOBES_TOTAL),
                 "measure": list(MEASURES), "model": list(MODELS), **g.coords(), "cause": list(LOSS_CAUSES)},
-        attrs={"fiberlab_version": fl.__version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-               "grid": json.dumps({**{k: [float(x) for x in v] for k, v in axes.items()}, "mu_a": list(mu_a)}),
+        attrs={"kind": KIND, "version": fl.__version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+               "grid": json.dumps({**{k: [float(x) for x in v] for k, v in axes.items()},
+                                   "mu_a": [float(x) for x in mu_a]}, sort_keys=True),
                "rays": rays})
     one = {d: 1 for d in T}
     encoding = {v: {"chunks": tuple(one.get(d, ds.sizes[d]) for d in ds[v].dims)} for v in ds.data_vars}

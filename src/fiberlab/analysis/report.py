@@ -404,7 +404,7 @@ def provenance(ds, status) -> Section:
              ("versions of the done tasks", ", ".join(versions) or "–"),
              ("store created", ds.attrs.get("created", ds.attrs.get("creation_time", "?"))),
              ("tasks", f"{total} in the grid: " + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
-              + f", {total - len(status)} pending"),
+              + (f", {total - len(status)} pending" if total > len(status) else "")),
              ("hosts", ", ".join(hosts) or "–"), ("rays per task", ", ".join(f"{r:.3g}" for r in rays) or "–"),
              ("simulation seconds (sum)", f"{seconds:.1f}"),
              ("first / last task finished", f"{finished[0]} / {finished[-1]}" if finished else "–"),
