@@ -184,6 +184,87 @@ def sample_study(
     typer.echo(ss.format_convergence(table))
 
 
+def parse_image_size(text: str) -> tuple[int, int]:
+    try:
+        a, b = str(text).lower().split("x")
+        w, h = int(a), int(b)
+    except ValueError:
+        raise FiberlabError(f"--res: expected WIDTHxHEIGHT such as 256x256, got {text!r}") from None
+    if w < 1 or h < 1:
+        raise FiberlabError(f"--res: width and height must be >= 1, got {text!r}")
+    return w, h
+
+
+@app.command()
+def render(
+    output: Path = typer.Option(..., "-o", "--output", help="image to write: .png (sRGB) or .exr (linear)"),
+    scene: str = typer.Option("straight", help="straight, wavy, curly or ball (the framing, with --hair)"),
+    model: str = typer.Option("nonsep", help="nonsep, deon2011 (fiberlab plugins) or chiang (Mitsuba's hair)"),
+    light: str = typer.Option("env", help="env, area, point or constant; combine with +, e.g. env+area"),
+    spp: int = typer.Option(64, help="samples per pixel"),
+    res: str = typer.Option("256x256", help="image size WIDTHxHEIGHT"),
+    strands: Optional[int] = typer.Option(None, help="number of strands (default: 2000, ball 3000)"),
+    seed: int = typer.Option(0, help="seed of the hair geometry and of the render (deterministic per seed)"),
+    max_depth: int = typer.Option(64, "--max-depth", help="longest light path (hair needs many bounces)"),
+    hair: Optional[Path] = typer.Option(None, "--hair", help="render this Cem Yuksel .hair model instead"),
+    hair_up: str = typer.Option("z", "--hair-up", help="up axis of the --hair model: z (Yuksel's models) or y"),
+    hair_radius: Optional[float] = typer.Option(None, "--hair-radius", help="fiber radius for --hair, in the 2-unit box"),
+    curve: str = typer.Option("bspline", help="curve shape: bspline (bsplinecurve) or linear (linearcurve)"),
+    eta: float = typer.Option(1.55), beta: float = typer.Option(0.3, help="Beckmann roughness"),
+    alpha_deg: float = typer.Option(2.0, "--alpha-deg", help="scale tilt in degrees"),
+    eumelanin: float = typer.Option(0.8), pheomelanin: float = typer.Option(0.0),
+    sigma_a: Optional[str] = typer.Option(None, "--sigma-a", help="RGB absorption per unit radius r,g,b (replaces melanin)"),
+    widths: str = typer.Option("derived", help="nonsep only: derived or printed lobe widths"),
+    iterations: Optional[int] = typer.Option(None, help="fiberlab plugins: sampling iterations"),
+    exposure: float = typer.Option(0.0, help="PNG only: scale by 2^exposure before sRGB"),
+    compare_layout: bool = typer.Option(False, "--compare", help="the paper's Fig. 8 layout: previous model | nonsep, two lights"),
+    models: Optional[str] = typer.Option(None, help="--compare: columns (default deon2011,nonsep)"),
+    lights: str = typer.Option("env,area", help="--compare: rows"),
+):
+    """Path-traced hair (Mitsuba 3, llvm_ad_rgb, NEE + MIS) with a fiber model; --compare for Fig. 8."""
+    from .render import scenes as sc
+
+    size = parse_image_size(res)
+    if spp < 1:
+        raise FiberlabError(f"--spp must be >= 1, got {spp}")
+    sig = None
+    if sigma_a is not None:
+        sig = parse_floats(sigma_a, "--sigma-a")
+        if len(sig) == 1:
+            sig = sig * 3
+    material = sc.HairMaterial(eta=eta, beta=beta, alpha_deg=alpha_deg, eumelanin=eumelanin, pheomelanin=pheomelanin,
+                               sigma_a=sig, widths=widths, iterations=iterations)
+    options = dict(material=material, strands=strands, res=size, max_depth=max_depth, curve=curve)
+    if scene not in sc.SCENES:
+        raise FiberlabError(f"--scene: unknown scene {scene!r}; available: {', '.join(sc.SCENES)}")
+    sc.check_output(output, kinds=(".png",) if compare_layout else (".png", ".exr"))
+    if hair is not None:
+        options["hair"] = sc.hair_file_strands(hair, up=hair_up, radius=hair_radius)
+    else:
+        options["hair_seed"] = seed
+    if compare_layout:
+        if models is None:
+            cols, note = sc.compare_models()
+            if note:
+                console.print(f"[yellow]note:[/yellow] {note}")
+        else:
+            cols = tuple(m.strip() for m in models.split(",") if m.strip())
+        rows = tuple(l.strip() for l in lights.split(",") if l.strip())
+        with progress_bar("render --compare", unit="spp") as bar:
+            task = bar.add_task("render", total=spp * len(set(cols)) * len(set(rows)))
+            panels = sc.compare_panels(scene, cols, rows, spp=spp, seed=seed,
+                                       progress=lambda d, t: bar.update(task, completed=d), **options)
+        labels = {(l, m): f"{m} (no plugins) | {l}" for l in rows for m in cols} if models is None and note else None
+        path = sc.write_compare(output, panels, cols, rows, labels=labels, exposure=exposure)
+    else:
+        sc.bsdf_dict(model, material)           # an unknown or unavailable model fails before any work
+        with progress_bar(f"render {scene} {model} {light}", unit="spp") as bar:
+            task = bar.add_task("render", total=spp)
+            path, rgb = sc.render_file(output, scene, model, light, spp=spp, seed=seed, exposure=exposure,
+                                       progress=lambda d, t: bar.update(task, completed=d), **options)
+    console.print(f"wrote {path}")
+
+
 @app.command()
 def bench(
     what: str = typer.Argument("all", help="simulate, eval, sample, render or all"),

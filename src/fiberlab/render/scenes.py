@@ -1,0 +1,613 @@
+"""Hair scenes for Mitsuba 3: procedural hair (or a user's .hair model), a camera that frames it,
+lights, the path tracer, and the fiber BSDF of a chosen model.
+
+    from fiberlab.render.scenes import HairMaterial, load_scene, render, write_image
+    scene = load_scene("wavy", model="chiang", light="env", res=(256, 256), strands=2000)
+    rgb = render(scene, spp=64, seed=0)           # (H, W, 3) float32, linear radiance
+    write_image("hair.png", rgb)                  # sRGB PNG; .exr stays linear
+
+Scenes (y is up, the hair fitted into a 2 x 2 x 2 box around the origin):
+
+==========  ==================================================================================
+straight    a 1 x 0.3 patch of straight hair hanging down (``hair_patch`` rotated by pi about x)
+wavy        the same patch with wavy hair
+curly       the same patch with curly hair
+ball        wavy hair all over a ball (a dark diffuse sphere under it), drooping a little
+==========  ==================================================================================
+
+Lights (combine them with ``+``, e.g. ``"env+area"``):
+
+==========  ==================================================================================
+env         a smooth procedural sky (``sky_envmap``): blue zenith, bright horizon, dark ground and
+            a broad warm sun glow in front of the hair, written once as an EXR lat-long map
+area        a 1.2 x 1.2 rectangle emitter above, in front and to the left of the hair
+point       a point light at the area light's centre
+constant    a uniform white environment (radiance 1): the furnace test's light
+==========  ==================================================================================
+
+Models: ``chiang`` is Mitsuba's own ``hair`` BSDF (Chiang et al. 2016); ``nonsep`` and ``deon2011``
+are fiberlab's plugins (``fiberlab_nonsep``, ``fiberlab_deon2011``), registered by
+``fiberlab.mitsuba.register()`` on first use. :func:`bsdf_dict` is the one place that maps a model
+and a :class:`HairMaterial` to a Mitsuba BSDF dict.
+
+Rendering uses Mitsuba's ``path`` integrator (next-event estimation with multiple importance
+sampling). Hair needs many bounces (light diffuses through the volume of fibers: with eumelanin
+0.8 a strand keeps ~70 % of red light per bounce), hence ``max_depth`` 64 by default; Russian
+roulette from depth 5 keeps the cost of deep paths low without bias.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .. import backend as _backend  # noqa: F401  (libLLVM selection before Dr.Jit loads)
+from ..errors import FiberlabError
+from .curves import curve_shape
+from .hair_geometry import Strands, hair_ball, hair_patch, rotation_x
+from .hairfile import read_hair
+
+SCENES = ("straight", "wavy", "curly", "ball")
+LIGHTS = ("env", "area", "point", "constant")
+MODELS = ("nonsep", "deon2011", "chiang")
+CURVES = ("bspline", "linear")
+VARIANT = "llvm_ad_rgb"
+DEFAULT_MAX_DEPTH = 64
+DEFAULT_STRANDS = {"straight": 2000, "wavy": 2000, "curly": 2000, "ball": 3000}
+#: the fiberlab plugin type of each fiberlab model (Chiang is Mitsuba's own ``hair``)
+PLUGIN_TYPES = {"nonsep": "fiberlab_nonsep", "deon2011": "fiberlab_deon2011"}
+# Samples traced per mi.render call: bounds the wavefront (memory ~ a few hundred bytes per lane)
+# and sets how often the progress bar moves.
+_PASS_SAMPLES = 1 << 19
+# Camera: looks along -z at the hair from this distance (in units of the 2-unit box), slightly from above.
+_CAMERA_DISTANCE = 4.5
+_CAMERA_ELEVATION = 0.12      # radians
+_FRAME_MARGIN = 1.08          # the hair's projected extent fills 1 / margin of the frame
+# Key light strength. A single fiber returns only a few per cent of the light (Fresnel ~5 % into a
+# ~0.3 rad wide R lobe; TT and TRT are absorbed by melanin), so hair needs a bright key: both give an
+# irradiance of ~30 at the hair (the 2 x 2 rectangle at 4 units subtends ~0.25 sr).
+AREA_RADIANCE = 120.0
+POINT_INTENSITY = 480.0
+
+
+# ---- material --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class HairMaterial:
+    """Fiber parameters shared by every model, named as in fiberlab (``alpha`` in degrees, as
+    Mitsuba's ``scale_tilt``).
+
+    ===========  =========  ====================================================================
+    eta          1.55       index of refraction of the fiber (keratin)
+    beta         0.3        Beckmann roughness; Mitsuba's ``hair`` gets it as both its
+                            longitudinal and azimuthal roughness (as ``fiberlab bench eval``)
+    alpha_deg    2.0        scale tilt in degrees (Mitsuba's ``scale_tilt`` default)
+    eumelanin    0.8        melanin concentrations as in Mitsuba's ``hair`` (medium brown hair:
+    pheomelanin  0.0        sigma_a = 0.8 (0.419, 0.697, 1.37) per unit radius)
+    sigma_a      None       RGB absorption per unit fiber radius; replaces the melanins if given
+    widths       derived    nonsep only: ``derived`` or ``printed`` lobe widths
+    iterations   None       fiberlab plugins: fixed-point sampling iterations (None: the plugin's)
+    ===========  =========  ====================================================================
+
+    beta 0.3 gives a broad but visible primary highlight at the resolutions rendered here.
+    """
+
+    eta: float = 1.55
+    beta: float = 0.3
+    alpha_deg: float = 2.0
+    eumelanin: float = 0.8
+    pheomelanin: float = 0.0
+    sigma_a: tuple[float, float, float] | None = None
+    widths: str = "derived"
+    iterations: int | None = None
+
+    def __post_init__(self):
+        for name in ("eta", "beta", "alpha_deg", "eumelanin", "pheomelanin"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise FiberlabError(f"hair material: {name} must be a finite number, got {v!r}")
+        if self.eta <= 1.0:
+            raise FiberlabError(f"hair material: eta must be > 1, got {self.eta}")
+        if not 0.0 < self.beta <= 1.0:
+            raise FiberlabError(f"hair material: beta must be in (0, 1], got {self.beta}")
+        if abs(self.alpha_deg) >= 45:
+            raise FiberlabError(f"hair material: alpha_deg must be within (-45, 45), got {self.alpha_deg}")
+        if self.eumelanin < 0 or self.pheomelanin < 0:
+            raise FiberlabError("hair material: melanin concentrations must be >= 0")
+        if self.sigma_a is not None:
+            try:
+                s = tuple(float(x) for x in self.sigma_a)
+            except (TypeError, ValueError):
+                raise FiberlabError(f"hair material: sigma_a must be three numbers, got {self.sigma_a!r}") from None
+            if len(s) != 3 or not all(math.isfinite(x) and x >= 0 for x in s):
+                raise FiberlabError(f"hair material: sigma_a must be three finite numbers >= 0, got {self.sigma_a!r}")
+            object.__setattr__(self, "sigma_a", s)
+        if self.widths not in ("derived", "printed"):
+            raise FiberlabError(f"hair material: widths must be 'derived' or 'printed', got {self.widths!r}")
+        if self.iterations is not None and (isinstance(self.iterations, bool) or not isinstance(self.iterations, int)
+                                            or self.iterations < 1):
+            raise FiberlabError(f"hair material: iterations must be a positive integer, got {self.iterations!r}")
+
+    def absorption_props(self) -> dict:
+        """Mitsuba's way of giving the absorption: ``sigma_a`` as an RGB, or the two melanins."""
+        if self.sigma_a is not None:
+            return {"sigma_a": {"type": "rgb", "value": list(self.sigma_a)}}
+        return {"eumelanin": float(self.eumelanin), "pheomelanin": float(self.pheomelanin)}
+
+
+def _check_model(model: str) -> str:
+    if model not in MODELS:
+        raise FiberlabError(f"unknown model {model!r}; available: {', '.join(MODELS)}")
+    return model
+
+
+def plugins_available() -> bool:
+    """Whether ``fiberlab.mitsuba`` (the BSDF plugins) can be imported."""
+    try:
+        importlib.import_module("fiberlab.mitsuba")
+    except ModuleNotFoundError as e:
+        if e.name in ("fiberlab.mitsuba", "fiberlab"):
+            return False
+        raise
+    return True
+
+
+def model_available(model: str) -> bool:
+    """Whether ``model`` can be rendered here (``chiang`` always; the others need the plugins)."""
+    return _check_model(model) == "chiang" or plugins_available()
+
+
+_registered = False
+
+
+def ensure_plugins() -> None:
+    """Register fiberlab's BSDF plugins with Mitsuba once (``fiberlab.mitsuba.register()``), or
+    say clearly that they are not there."""
+    global _registered
+    if _registered:
+        return
+    if not plugins_available():
+        raise FiberlabError("the fiberlab Mitsuba plugins are not available (no module fiberlab.mitsuba): "
+                            "render with --model chiang (Mitsuba's hair)")
+    _set_variant()
+    importlib.import_module("fiberlab.mitsuba").register()
+    _registered = True
+
+
+def bsdf_dict(model: str, material: HairMaterial | None = None) -> dict:
+    """The Mitsuba BSDF dict of ``model`` ("chiang", "nonsep", "deon2011") with ``material``.
+
+    "chiang" -> Mitsuba's ``hair`` (beta as both roughnesses, alpha as scale_tilt, eta as int_ior);
+    "nonsep" / "deon2011" -> ``fiberlab_<model>`` with eta, beta, alpha (degrees), the absorption
+    (sigma_a RGB or eumelanin/pheomelanin), ``widths`` (nonsep) and ``iterations`` (when set).
+    Registers the fiberlab plugins on first use (FiberlabError when they are not available)."""
+    m = material if material is not None else HairMaterial()
+    if not isinstance(m, HairMaterial):
+        raise FiberlabError(f"material must be a HairMaterial, got {type(m).__name__}")
+    if _check_model(model) == "chiang":
+        return {"type": "hair", "longitudinal_roughness": float(m.beta), "azimuthal_roughness": float(m.beta),
+                "scale_tilt": float(m.alpha_deg), "int_ior": float(m.eta), "ext_ior": 1.0,
+                **m.absorption_props()}
+    ensure_plugins()
+    d = {"type": PLUGIN_TYPES[model], "eta": float(m.eta), "beta": float(m.beta), "alpha": float(m.alpha_deg),
+         **m.absorption_props()}
+    if model == "nonsep":
+        d["widths"] = m.widths
+    if m.iterations is not None:
+        d["iterations"] = int(m.iterations)
+    return d
+
+
+# ---- geometry --------------------------------------------------------------------------------
+def scene_strands(scene: str, strands: int | None = None, seed: int = 0) -> Strands:
+    """The hair of a procedural scene, in scene coordinates (fitted into [-1, 1]^3, y up)."""
+    if scene not in SCENES:
+        raise FiberlabError(f"unknown scene {scene!r}; available: {', '.join(SCENES)}")
+    n = DEFAULT_STRANDS[scene] if strands is None else strands
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise FiberlabError(f"strands must be a positive integer, got {strands!r}")
+    if scene == "ball":
+        hair = hair_ball("wavy", strands=int(n), radius=0.5, droop=0.6, seed=seed, length=0.7,
+                         wave_frequency=4.0, wave_amplitude=0.03)
+    else:
+        # curls take up length: a curly strand of arc length 1 hangs only ~0.3 deep, so grow it longer
+        extra = {"length": 2.5, "points": 64} if scene == "curly" else {}
+        hair = hair_patch(scene, strands=int(n), size=(1.0, 0.3), seed=seed, **extra).transform(rotation_x(math.pi))
+    return hair.fit_to_box((-1, -1, -1), (1, 1, 1))
+
+
+def hair_file_strands(path, up: str = "z", radius: float | None = None) -> Strands:
+    """A user's Cem Yuksel .hair model, turned y-up (``up="z"``: the models on Yuksel's site are
+    z-up) and fitted into [-1, 1]^3. Radius: ``radius`` (scene units after fitting) if given, else
+    the file's per-point thickness / 2 if it has one, else 1/1500 of the model's size (the header's
+    default thickness is usually 1, a placeholder, not a radius)."""
+    hf = read_hair(path)
+    if up not in ("y", "z"):
+        raise FiberlabError(f"--hair-up must be 'y' or 'z', got {up!r}")
+    strands = hf.to_strands()
+    if up == "z":
+        strands = strands.transform(rotation_x(-math.pi / 2))
+    if radius is None and hf.thickness is None:
+        lo, hi = strands.bbox(with_radius=False)
+        strands = strands.with_radius(float(np.max(hi - lo)) / 1500.0)
+    fitted = strands.fit_to_box((-1, -1, -1), (1, 1, 1))
+    if radius is not None:
+        if not (math.isfinite(radius) and radius > 0):
+            raise FiberlabError(f"hair radius must be > 0, got {radius}")
+        fitted = fitted.with_radius(radius)
+    return fitted
+
+
+# ---- lights ----------------------------------------------------------------------------------
+def sky_envmap(width: int = 128, height: int = 64) -> np.ndarray:
+    """A smooth procedural sky as a lat-long RGB image (height, width, 3), float32, in Mitsuba's
+    ``envmap`` layout (row 0 is the zenith +y, u = 0.5 faces -z... see ``_envmap_direction``).
+
+    Blue zenith blending into a bright warm horizon, a dark ground, and a broad sun glow (a
+    Gaussian of 0.35 rad) 20 degrees up, in front of and left of the hair, where a viewer at +z
+    sees the hair's primary highlight."""
+    v = (np.arange(height) + 0.5) / height
+    u = (np.arange(width) + 0.5) / width
+    uu, vv = np.meshgrid(u, v)
+    d = _envmap_direction(uu, vv)
+    elev = np.arcsin(np.clip(d[..., 1], -1, 1))
+    zenith = np.array([0.25, 0.42, 0.85])
+    horizon = np.array([1.0, 0.92, 0.80])
+    ground = np.array([0.12, 0.10, 0.08])
+    t = np.clip(elev / (math.pi / 2), 0, 1)[..., None] ** 0.6
+    sky = horizon * (1 - t) + zenith * t
+    g = np.clip(-elev / 0.08, 0, 1)[..., None]            # a soft horizon line into the ground
+    img = sky * (1 - g) + ground * g
+    sun = np.array([-0.45, math.sin(math.radians(20)), 0.75])
+    sun /= np.linalg.norm(sun)
+    ang = np.arccos(np.clip(d @ sun, -1, 1))
+    img = img + np.array([16.0, 14.0, 11.0]) * np.exp(-(ang / 0.35) ** 2)[..., None]
+    return img.astype(np.float32)
+
+
+def _envmap_direction(u, v):
+    """World direction of lat-long coordinates (u, v) in Mitsuba's envmap (identity to_world):
+    theta = pi v from +y, phi = 2 pi u, d = (sin theta sin phi, cos theta, -sin theta cos phi)."""
+    theta, phi = math.pi * v, 2 * math.pi * u
+    return np.stack([np.sin(theta) * np.sin(phi), np.cos(theta), -np.sin(theta) * np.cos(phi)], axis=-1)
+
+
+def _light_dicts(light: str, cache: Path) -> dict:
+    parts = [p.strip() for p in str(light).split("+") if p.strip()]
+    if not parts:
+        raise FiberlabError(f"no light given; available: {', '.join(LIGHTS)} (combine with +)")
+    out = {}
+    key_pos = [-2.2, 1.6, 3.0]      # above, in front of and left of the hair (4 units away)
+    for p in parts:
+        if p not in LIGHTS:
+            raise FiberlabError(f"unknown light {p!r}; available: {', '.join(LIGHTS)} (combine with +)")
+        if p in out:
+            raise FiberlabError(f"light {p!r} given twice")
+        if p == "env":
+            out[p] = {"type": "envmap", "filename": str(_sky_file(cache)), "scale": 1.0}
+        elif p == "constant":
+            out[p] = {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}
+        elif p == "area":
+            import mitsuba as mi
+
+            out[p] = {"type": "rectangle",
+                      "to_world": mi.ScalarTransform4f().look_at(origin=key_pos, target=[0, 0, 0], up=[0, 1, 0])
+                      @ mi.ScalarTransform4f().scale([1.0, 1.0, 1.0]),
+                      "emitter": {"type": "area", "radiance": {"type": "rgb", "value": AREA_RADIANCE}}}
+        else:
+            out[p] = {"type": "point", "position": key_pos, "intensity": {"type": "rgb", "value": POINT_INTENSITY}}
+    if "env" in out and "constant" in out:
+        raise FiberlabError("env and constant are both environments; pick one")
+    return out
+
+
+def _sky_file(cache: Path) -> Path:
+    import mitsuba as mi
+
+    sky = sky_envmap()
+    path = cache / f"sky_{hashlib.sha1(sky.tobytes()).hexdigest()[:16]}.exr"     # named by its contents
+    if not path.exists():
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.exr")
+        mi.Bitmap(sky, mi.Bitmap.PixelFormat.RGB).write(str(tmp))
+        os.replace(tmp, path)
+    return path
+
+
+# ---- the scene -------------------------------------------------------------------------------
+def cache_dir(path=None) -> Path:
+    """Where curve files and the sky map go: ``path``, $FIBERLAB_CACHE, or <tmp>/fiberlab-render."""
+    p = Path(path or os.environ.get("FIBERLAB_CACHE") or Path(tempfile.gettempdir()) / "fiberlab-render")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise FiberlabError(f"cannot create the render cache directory {p}: {e.strerror}") from None
+    return p
+
+
+def _set_variant() -> None:
+    import mitsuba as mi
+
+    if mi.variant() != VARIANT:
+        mi.set_variant(VARIANT)
+
+
+def _camera(strands: Strands, res: tuple[int, int]) -> dict:
+    """A perspective camera on +z, slightly above, whose frame holds the hair's bounding box
+    (projected from the camera's distance) with a small margin."""
+    import mitsuba as mi
+
+    w, h = res
+    lo, hi = (np.asarray(x, dtype=np.float64) for x in strands.bbox())
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo)
+    eye = centre + _CAMERA_DISTANCE * np.array([0.0, math.sin(_CAMERA_ELEVATION), math.cos(_CAMERA_ELEVATION)])
+    near = _CAMERA_DISTANCE - float(np.linalg.norm(half * [0, math.sin(_CAMERA_ELEVATION), math.cos(_CAMERA_ELEVATION)]))
+    # the box's half extents across and up the view, seen from the nearest depth (conservative)
+    across = half[0]
+    up = half[1] * math.cos(_CAMERA_ELEVATION) + half[2] * math.sin(_CAMERA_ELEVATION)
+    tan_x = _FRAME_MARGIN * max(across, up * w / h) / max(near, 1e-3)
+    fov = math.degrees(2 * math.atan(tan_x))
+    return {"type": "perspective", "fov": fov, "fov_axis": "x",
+            "to_world": mi.ScalarTransform4f().look_at(origin=eye.tolist(), target=centre.tolist(), up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": int(w), "height": int(h), "pixel_format": "rgb",
+                     "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent", "sample_count": 1}}
+
+
+def check_resolution(res) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in res)
+    except (TypeError, ValueError):
+        raise FiberlabError(f"resolution must be two integers (width, height), got {res!r}") from None
+    if not (1 <= w <= 16384 and 1 <= h <= 16384):
+        raise FiberlabError(f"resolution must be between 1x1 and 16384x16384, got {w}x{h}")
+    return w, h
+
+
+def scene_dict(scene: str = "straight", model: str = "chiang", light: str = "env", *,
+               material: HairMaterial | None = None, strands: int | None = None, res=(256, 256),
+               max_depth: int = DEFAULT_MAX_DEPTH, curve: str = "bspline", hair_seed: int = 0,
+               hair: Strands | None = None, cache: str | os.PathLike | None = None) -> dict:
+    """The Mitsuba scene dict: hair of ``scene`` (or the given ``hair`` Strands, e.g. from
+    :func:`hair_file_strands`) as a ``bsplinecurve`` (``curve="linear"``: ``linearcurve``) with the
+    ``model``'s BSDF, ``light`` (``+``-separated), the framing camera at ``res`` = (width, height),
+    and the ``path`` integrator with ``max_depth``. ``hair_seed`` seeds the generated hair. The hair's curve file is written once per
+    geometry into the cache directory (named by a hash of its contents)."""
+    _set_variant()
+    if curve not in CURVES:
+        raise FiberlabError(f"unknown curve kind {curve!r}; available: {', '.join(CURVES)}")
+    if isinstance(max_depth, bool) or not isinstance(max_depth, (int, np.integer)) or max_depth < 1:
+        raise FiberlabError(f"max_depth must be a positive integer, got {max_depth!r}")
+    res = check_resolution(res)
+    bsdf = bsdf_dict(model, material)
+    generated = hair is None
+    if generated:
+        hair = scene_strands(scene, strands, hair_seed)
+    elif scene not in SCENES:
+        raise FiberlabError(f"unknown scene {scene!r}; available: {', '.join(SCENES)}")
+    cache = cache_dir(cache)
+    digest = hashlib.sha1(hair.points.tobytes() + hair.radius.tobytes() + hair.counts.tobytes()).hexdigest()[:16]
+    path = cache / f"hair_{digest}_{curve}.txt"
+    if path.exists():
+        shape = {"type": {"bspline": "bsplinecurve", "linear": "linearcurve"}[curve], "filename": str(path)}
+    else:
+        tmp = cache / f".hair_{digest}_{curve}.{os.getpid()}.txt"
+        shape = curve_shape(hair, tmp, curve)
+        os.replace(tmp, path)
+        shape["filename"] = str(path)
+    d = {"type": "scene",
+         "integrator": {"type": "path", "max_depth": int(max_depth)},
+         "sensor": _camera(hair, res),
+         "hair": {**shape, "bsdf": bsdf}}
+    if scene == "ball" and generated:
+        d["head"] = {"type": "sphere", "center": _ball_centre(hair), "radius": _ball_radius(hair),
+                     "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.03, 0.02, 0.015]}}}
+    d.update(_light_dicts(light, cache))
+    return d
+
+
+def _ball_centre(hair: Strands) -> list[float]:
+    # the generator's ball is at the origin; fit_to_box moved and scaled it with the hair: the
+    # roots lie on the sphere, so their centroid (uniform by area) is its centre
+    return np.asarray(hair.roots, dtype=np.float64).mean(axis=0).tolist()
+
+
+def _ball_radius(hair: Strands) -> float:
+    r = np.linalg.norm(np.asarray(hair.roots, dtype=np.float64) - _ball_centre(hair), axis=1)
+    return float(np.median(r)) * 0.985     # just inside the roots, so every strand leaves the surface
+
+
+def load_scene(scene: str = "straight", model: str = "chiang", light: str = "env", **options):
+    """``mitsuba.load_dict(scene_dict(...))``; Mitsuba's loading errors become FiberlabErrors."""
+    import mitsuba as mi
+
+    d = scene_dict(scene, model, light, **options)
+    try:
+        return mi.load_dict(d)
+    except RuntimeError as e:
+        raise FiberlabError(f"Mitsuba could not load the {scene} scene: {str(e).splitlines()[-1]}") from None
+
+
+# ---- rendering -------------------------------------------------------------------------------
+def pass_plan(spp: int, res) -> list[int]:
+    """Samples per pixel of each render pass: passes of at most ~2^19 samples (whole spp each),
+    fixed by (spp, res) alone so the accumulated image depends only on the seed."""
+    if isinstance(spp, bool) or not isinstance(spp, (int, np.integer)) or spp < 1:
+        raise FiberlabError(f"spp must be a positive integer, got {spp!r}")
+    w, h = check_resolution(res)
+    per = max(1, min(int(spp), _PASS_SAMPLES // (w * h)))
+    full, rest = divmod(int(spp), per)
+    return [per] * full + ([rest] if rest else [])
+
+
+def pass_seed(seed: int, index: int) -> int:
+    """Mitsuba seed (uint32) of pass ``index`` of a render with ``seed``: distinct for every pass."""
+    return (int(seed) * 0x9E3779B1 + int(index) * 0x85EBCA77 + 0x165667B1) % (1 << 32)
+
+
+def render(scene, spp: int, seed: int = 0, progress: Callable[[int, int], None] | None = None) -> np.ndarray:
+    """Render ``scene`` (a loaded Mitsuba scene) with ``spp`` samples per pixel in passes
+    (:func:`pass_plan`), pass i seeded by :func:`pass_seed` (seed, i), and return their spp-weighted
+    mean as an (H, W, 3) float32 array of linear radiance. ``progress(done_spp, spp)`` after each pass.
+    Deterministic per seed (each pass is; the mean is taken in float64 in a fixed order)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    if not isinstance(scene, mi.Scene):
+        raise FiberlabError(f"render needs a loaded Mitsuba scene, got {type(scene).__name__}")
+    film = scene.sensors()[0].film()
+    size = film.crop_size()
+    plan = pass_plan(spp, (int(size[0]), int(size[1])))
+    acc = np.zeros((int(size[1]), int(size[0]), 3), dtype=np.float64)
+    done = 0
+    for i, n in enumerate(plan):
+        img = mi.render(scene, spp=n, seed=pass_seed(seed, i))
+        acc += np.asarray(img, dtype=np.float64)[..., :3] * n
+        done += n
+        if progress is not None:
+            progress(done, int(spp))
+    dr.sync_thread()
+    return (acc / done).astype(np.float32)
+
+
+def check_output(path, kinds=(".png", ".exr")) -> Path:
+    """The output path, checked *before* rendering: a known suffix in a writable directory."""
+    p = Path(path)
+    if p.suffix.lower() not in kinds:
+        raise FiberlabError(f"output {p}: the file name must end in {' or '.join(kinds)}")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise FiberlabError(f"output {p}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (p.exists() and (p.is_dir() or not os.access(p, os.W_OK))):
+        raise FiberlabError(f"output {p}: not writable")
+    return p
+
+
+def to_srgb8(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """Display image: linear radiance x 2^exposure, clamped to [0, 1], sRGB-encoded, uint8."""
+    import mitsuba as mi
+
+    _set_variant()
+    lin = np.ascontiguousarray(np.asarray(rgb, dtype=np.float32)[..., :3] * np.float32(2.0 ** exposure))
+    bmp = mi.Bitmap(lin, mi.Bitmap.PixelFormat.RGB)
+    out = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
+    return np.array(out, copy=True)
+
+
+def write_image(path, rgb: np.ndarray, exposure: float = 0.0) -> Path:
+    """Write ``rgb`` (H, W, 3 linear): ``.exr`` as linear float32 (exposure ignored), ``.png`` as
+    8-bit sRGB (:func:`to_srgb8`). Written to a temporary name and renamed (no half files)."""
+    import mitsuba as mi
+
+    p = check_output(path)
+    _set_variant()
+    rgb = np.asarray(rgb, dtype=np.float32)
+    if p.suffix.lower() == ".exr":
+        bmp = mi.Bitmap(np.ascontiguousarray(rgb[..., :3]), mi.Bitmap.PixelFormat.RGB)
+    else:
+        bmp = mi.Bitmap(to_srgb8(rgb, exposure), mi.Bitmap.PixelFormat.RGB)
+    tmp = p.with_name(f".{p.stem}.{os.getpid()}.tmp{p.suffix}")
+    try:
+        bmp.write(str(tmp))
+        os.replace(tmp, p)
+    except (RuntimeError, OSError) as e:
+        tmp.unlink(missing_ok=True)
+        raise FiberlabError(f"cannot write {p}: {str(e).splitlines()[-1] if str(e) else e}") from None
+    return p
+
+
+# ---- the paper's Fig. 8 layout -----------------------------------------------------------------
+COMPARE_LABEL_HEIGHT = 14     # pixels of the title strip above each panel
+
+
+def compare_models() -> tuple[tuple[str, str], str]:
+    """The two columns of the Fig. 8 layout: (previous model, new model) and a note. The paper's
+    Fig. 8 shows d'Eon et al. 2011 ("previous") against the non-separable model; without the
+    fiberlab plugins both columns fall back to Mitsuba's ``hair`` (Chiang), said in the note."""
+    if plugins_available():
+        return ("deon2011", "nonsep"), ""
+    return ("chiang", "chiang"), ("the fiberlab Mitsuba plugins are not available: both columns are rendered "
+                                  "with Mitsuba's hair (chiang) as a stand-in for deon2011 | nonsep")
+
+
+def compare_panels(scene: str = "wavy", models: Sequence[str] | None = None,
+                   lights: Sequence[str] = ("env", "area"), *, spp: int = 64, seed: int = 0,
+                   progress: Callable[[int, int], None] | None = None, **options) -> dict:
+    """Renders of every (light, model) pair, keyed by (light, model): the same geometry, seed and
+    spp for all. ``options`` go to :func:`scene_dict` (res, strands, material, max_depth, hair, ...)."""
+    if models is None:
+        models = compare_models()[0]
+    models, lights = list(models), list(lights)
+    if not models or not lights:
+        raise FiberlabError("compare needs at least one model and one light")
+    for m in models:
+        _check_model(m)
+    total = spp * len(set(models)) * len(set(lights))
+    panels, base = {}, 0
+    for light in lights:
+        for model in models:
+            if (light, model) in panels:
+                continue
+            sc = load_scene(scene, model, light, **options)
+            cb = None if progress is None else (lambda d, t, b=base: progress(b + d, total))
+            panels[(light, model)] = render(sc, spp, seed, cb)
+            base += spp
+    return panels
+
+
+def compare_image(panels: dict, models: Sequence[str], lights: Sequence[str], labels: dict | None = None,
+                  exposure: float = 0.0) -> np.ndarray:
+    """Compose the Fig. 8 layout as an sRGB uint8 image: one row per light, one column per model,
+    each panel under a title strip of COMPARE_LABEL_HEIGHT pixels naming its model and light."""
+    from PIL import Image, ImageDraw
+
+    first = next(iter(panels.values()))
+    h, w = first.shape[:2]
+    lh = COMPARE_LABEL_HEIGHT
+    canvas = np.zeros((len(lights) * (h + lh), len(models) * w, 3), dtype=np.uint8)
+    for r, light in enumerate(lights):
+        for c, model in enumerate(models):
+            y0 = r * (h + lh) + lh
+            canvas[y0:y0 + h, c * w:(c + 1) * w] = to_srgb8(panels[(light, model)], exposure)
+    im = Image.fromarray(canvas)
+    draw = ImageDraw.Draw(im)
+    for r, light in enumerate(lights):
+        for c, model in enumerate(models):
+            text = (labels or {}).get((light, model), f"{model} | {light}")
+            draw.text((c * w + 3, r * (h + lh) + 1), text, fill=(230, 230, 230))
+    return np.array(im, dtype=np.uint8, copy=True)
+
+
+def write_compare(path, panels: dict, models, lights, labels=None, exposure: float = 0.0) -> Path:
+    """Write the Fig. 8 layout to a PNG."""
+    import mitsuba as mi
+
+    p = check_output(path, kinds=(".png",))
+    img = compare_image(panels, models, lights, labels, exposure)
+    tmp = p.with_name(f".{p.stem}.{os.getpid()}.tmp.png")
+    try:
+        mi.Bitmap(np.ascontiguousarray(img), mi.Bitmap.PixelFormat.RGB).write(str(tmp))
+        os.replace(tmp, p)
+    except (RuntimeError, OSError) as e:
+        tmp.unlink(missing_ok=True)
+        raise FiberlabError(f"cannot write {p}: {e}") from None
+    return p
+
+
+# ---- one call: scene -> file -------------------------------------------------------------------
+def render_file(output, scene: str = "straight", model: str = "chiang", light: str = "env", *, spp: int = 64,
+                seed: int = 0, exposure: float = 0.0, progress: Callable[[int, int], None] | None = None,
+                **options) -> tuple[Path, np.ndarray]:
+    """Check ``output`` (.png / .exr, writable), build and render the scene (``options`` as for
+    :func:`scene_dict`), write the image; returns (path, linear RGB image)."""
+    check_output(output)
+    pass_plan(spp, options.get("res", (256, 256)))          # bad spp fails before the scene is built
+    sc = load_scene(scene, model, light, **options)
+    rgb = render(sc, spp, seed, progress)
+    return write_image(output, rgb, exposure), rgb
