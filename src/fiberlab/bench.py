@@ -225,7 +225,46 @@ def bench_sample(rays: int, out, repeats: int = 3) -> dict:
     return results
 
 
-BENCHES = {"simulate": bench_simulate, "eval": bench_eval, "sample": bench_sample}
+#: the scene of ``bench render``: the issue's ">= 2,000 strands, 256 x 256, 64 spp, env + area light"
+RENDER_SCENE = dict(scene="wavy", strands=2000, res=(256, 256), spp=64, light="env+area")
+
+
+def bench_render(rays: int, out, repeats: int = 1) -> dict:
+    """The same hair scene path traced (Mitsuba 3 ``path``, llvm_ad_rgb, max_depth 64) with Mitsuba's
+    ``hair`` and fiberlab's ``fiberlab_deon2011`` and ``fiberlab_nonsep`` plugins (each skipped, with
+    a note, when unavailable); ``rays`` is unused. Every model gets a 1-spp warm-up render (kernel
+    compilation, the plugins' tables) and is then timed on the full render (best of ``repeats``);
+    the ratio is its time over ``hair``'s (goal for nonsep: <= 1.5)."""
+    import os
+
+    from .render import scenes
+
+    cfg = RENDER_SCENE
+    geometry = scenes.scene_strands(cfg["scene"], cfg["strands"], seed=0)
+    load = os.getloadavg()
+    _print(out, f"render  scene: {cfg['scene']} hair, {geometry.num_strands} strands ({geometry.num_segments} "
+                f"segments), {cfg['res'][0]}x{cfg['res'][1]}, {cfg['spp']} spp, {cfg['light']}, max_depth "
+                f"{scenes.DEFAULT_MAX_DEPTH}, {scenes.VARIANT}; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    results, t_hair = {}, None
+    for model, label in (("chiang", "hair (Mitsuba)"), ("deon2011", "fiberlab_deon2011"), ("nonsep", "fiberlab_nonsep")):
+        if not scenes.model_available(model):
+            _print(out, f"render  {label}: skipped (the fiberlab Mitsuba plugins are not available)")
+            continue
+        t0 = time.perf_counter()
+        scene = scenes.load_scene(cfg["scene"], model, cfg["light"], res=cfg["res"], hair=geometry)
+        scenes.render(scene, 1, seed=1)
+        warm = time.perf_counter() - t0
+        t = _best_of(lambda: scenes.render(scene, cfg["spp"], seed=2), repeats)
+        if model == "chiang":
+            t_hair = t
+        samples = cfg["res"][0] * cfg["res"][1] * cfg["spp"]
+        results[model] = {"seconds": t, "warmup_seconds": warm, "samples_per_s": samples / t}
+        _print(out, f"render  {label}: {t:.2f} s ({samples / t / 1e6:.3f} M camera samples/s; load + 1-spp "
+                    f"warm-up {warm:.1f} s)   ratio {t / t_hair:.2f}")
+    return results
+
+
+BENCHES = {"simulate": bench_simulate, "eval": bench_eval, "sample": bench_sample, "render": bench_render}
 
 
 def run(what: str, rays: int, out) -> None:
