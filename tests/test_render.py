@@ -263,3 +263,23 @@ def test_cli_plugin_models_without_plugins_say_so(tmp_path):
         pytest.skip("the fiberlab plugins are installed")
     r = run_cli("render", "--model", "nonsep", "--spp", "1", "--res", "8x8", "-o", str(tmp_path / "x.png"))
     assert r.returncode == 2 and "plugins are not available" in r.stderr.replace("\n", " ")
+
+
+def test_ball_head_sphere_sits_just_inside_the_roots():
+    d = S.scene_dict("ball", "chiang", "point", strands=400, res=(8, 8))
+    hair = S.scene_strands("ball", 400, seed=0)
+    c, r = np.array(d["head"]["center"]), d["head"]["radius"]
+    dist = np.linalg.norm(hair.roots - c, axis=1)
+    np.testing.assert_allclose(dist, r / 0.985, rtol=1e-4)
+
+
+def test_bsplinecurve_partials_crash_is_guarded():
+    """Mitsuba 3.9.1's bsplinecurve read past its control points (segfault) for this exact render
+    without the guard strand scene_dict appends (see scenes._with_guard_strand); in a child process
+    so a regression fails this test instead of killing the run."""
+    code = ("import fiberlab, numpy as np, mitsuba as mi; from fiberlab.render import scenes as S; "
+            "sc = S.load_scene('wavy', 'chiang', 'point', res=(160, 160), max_depth=2); "
+            "print(float(np.asarray(mi.render(sc, spp=20, seed=573439135)).mean()))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, f"rc {r.returncode}: {r.stderr[-500:]}"
+    assert 0 < float(r.stdout.strip()) < 1

@@ -2,7 +2,7 @@
 
 Simulates the paper's Fig. 2 setting (η = 1.55, β = 0.08, α = ±4°, θi = 0.5, 10⁷ rays), writes the
 simulations and their lat-long pictures to ``demo/``, and — for every analytic model that is
-available — the side-by-side comparison with its error numbers.
+available — the side-by-side comparison with its error numbers, and a small hair render.
 """
 from __future__ import annotations
 
@@ -38,6 +38,7 @@ def main(out_dir: str = "demo", rays: int = 10_000_000) -> int:
                       + " ".join(f"{l}={float(e.sel(lobe=l)):.4f}" for l in sim.lobe.values)
                       + f" loss={float(sim['loss'].isel(mu_a=0)):.4f}")
         written += _compare_models(sim, out, tag)
+    written += _render_hair(out)
     console.print("\n[bold]demo written:[/bold]")
     for p in written:
         console.print(f"  {p}")
@@ -53,6 +54,24 @@ def _compare_models(sim, out: Path, tag: str) -> list:
     path, table = compare_figure(sim, out / f"{tag}_compare.png")
     console.print(table)
     return [path]
+
+
+def _render_hair(out: Path) -> list:
+    """A small path-traced ball of hair (128 x 128, 64 spp, sky + area light) with Mitsuba's hair
+    (Chiang) and, when fiberlab's plugins exist, with the non-separable model."""
+    from fiberlab.render import scenes
+
+    written = []
+    for model in ("chiang", "nonsep"):
+        if not scenes.model_available(model):
+            console.print(f"render {model}: skipped (the fiberlab Mitsuba plugins are not available)")
+            continue
+        t0 = time.time()
+        path, _ = scenes.render_file(out / f"hair_ball_{model}.png", "ball", model, "env+area", spp=64, seed=0,
+                                     res=(128, 128), strands=3000)
+        console.print(f"render {model}: ball of 3000 strands, 128x128, 64 spp in {time.time() - t0:.1f} s")
+        written.append(path)
+    return written
 
 
 if __name__ == "__main__":

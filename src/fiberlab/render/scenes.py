@@ -12,7 +12,7 @@ Scenes (y is up, the hair fitted into a 2 x 2 x 2 box around the origin):
 straight    a 1 x 0.3 patch of straight hair hanging down (``hair_patch`` rotated by pi about x)
 wavy        the same patch with wavy hair
 curly       the same patch with curly hair
-ball        wavy hair all over a ball (a dark diffuse sphere under it), drooping a little
+ball        long wavy hair on a scalp-like cap of a ball (a dark diffuse sphere), falling down
 ==========  ==================================================================================
 
 Lights (combine them with ``+``, e.g. ``"env+area"``):
@@ -213,8 +213,9 @@ def scene_strands(scene: str, strands: int | None = None, seed: int = 0) -> Stra
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise FiberlabError(f"strands must be a positive integer, got {strands!r}")
     if scene == "ball":
-        hair = hair_ball("wavy", strands=int(n), radius=0.5, droop=0.6, seed=seed, length=0.7,
-                         wave_frequency=4.0, wave_amplitude=0.03)
+        # a scalp-like cap (0.7 pi around +y) of long wavy hair falling down over the ball
+        hair = hair_ball("wavy", strands=int(n), radius=0.5, cap_angle=0.7 * math.pi, droop=2.0, seed=seed,
+                         length=1.2, wave_amplitude=0.04)
     else:
         # curls take up length: a curly strand of arc length 1 hangs only ~0.3 deep, so grow it longer
         extra = {"length": 2.5, "points": 64} if scene == "curly" else {}
@@ -392,6 +393,9 @@ def scene_dict(scene: str = "straight", model: str = "chiang", light: str = "env
     elif scene not in SCENES:
         raise FiberlabError(f"unknown scene {scene!r}; available: {', '.join(SCENES)}")
     cache = cache_dir(cache)
+    geometry = hair
+    if curve == "bspline":
+        hair = _with_guard_strand(hair)
     digest = hashlib.sha1(hair.points.tobytes() + hair.radius.tobytes() + hair.counts.tobytes()).hexdigest()[:16]
     path = cache / f"hair_{digest}_{curve}.txt"
     if path.exists():
@@ -403,24 +407,41 @@ def scene_dict(scene: str = "straight", model: str = "chiang", light: str = "env
         shape["filename"] = str(path)
     d = {"type": "scene",
          "integrator": {"type": "path", "max_depth": int(max_depth)},
-         "sensor": _camera(hair, res),
+         "sensor": _camera(geometry, res),
          "hair": {**shape, "bsdf": bsdf}}
     if scene == "ball" and generated:
-        d["head"] = {"type": "sphere", "center": _ball_centre(hair), "radius": _ball_radius(hair),
+        centre, radius = _ball_sphere(geometry)
+        d["head"] = {"type": "sphere", "center": centre, "radius": radius,
                      "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.03, 0.02, 0.015]}}}
     d.update(_light_dicts(light, cache))
     return d
 
 
-def _ball_centre(hair: Strands) -> list[float]:
-    # the generator's ball is at the origin; fit_to_box moved and scaled it with the hair: the
-    # roots lie on the sphere, so their centroid (uniform by area) is its centre
-    return np.asarray(hair.roots, dtype=np.float64).mean(axis=0).tolist()
+def _with_guard_strand(hair: Strands) -> Strands:
+    """``hair`` plus one invisible strand (radius 0, 0.1 % of a fiber radius long) after the last.
+
+    Mitsuba 3.9.1's ``bsplinecurve`` reads control points past the end of its buffer for some hits
+    when the BSDF asks for the surface partials (``hair`` does; ``diffuse`` does not): a 160 x 160
+    wavy-hair render with render seed 573439135 segfaulted every time, and the same file with 4 more
+    control points did not (its image agreed in the mean). Upstream "Fixes for Bsplinecurve" (clamp
+    the segment index in partials()) is not released yet. The guard strand keeps such reads inside
+    the buffer; radius 0 cannot be hit."""
+    tip = np.asarray(hair.tips[-1], dtype=np.float64)
+    step = max(float(hair.radius.max()), 1e-6) * 1e-3
+    guard = Strands(np.stack([tip, tip + [0.0, step, 0.0]]), 0.0, [2])
+    return Strands.concatenate([hair, guard])
 
 
-def _ball_radius(hair: Strands) -> float:
-    r = np.linalg.norm(np.asarray(hair.roots, dtype=np.float64) - _ball_centre(hair), axis=1)
-    return float(np.median(r)) * 0.985     # just inside the roots, so every strand leaves the surface
+def _ball_sphere(hair: Strands) -> tuple[list[float], float]:
+    """Centre and radius of the ball the roots grow from (fit_to_box moved and scaled it with the
+    hair): the least-squares sphere through the roots, |p|^2 = 2 c.p + (r^2 - |c|^2), exact for
+    roots on a sphere, also when they cover only a cap."""
+    p = np.asarray(hair.roots, dtype=np.float64)
+    a = np.column_stack([2 * p, np.ones(len(p))])
+    sol = np.linalg.lstsq(a, (p * p).sum(axis=1), rcond=None)[0]
+    c = sol[:3]
+    r = math.sqrt(max(sol[3] + c @ c, 0.0))
+    return c.tolist(), r * 0.985     # just inside the roots, so every strand leaves the surface
 
 
 def load_scene(scene: str = "straight", model: str = "chiang", light: str = "env", **options):

@@ -1,0 +1,34 @@
+"""Renders for docs/rendering.md: every scene under the sky (env) and the key light (area), and the
+paper's Fig. 8 layout. ``PYTHONPATH=src python scripts/render_gallery.py [docs/img]``."""
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import fiberlab  # noqa: F401
+from fiberlab.render import scenes as S
+
+out = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/img")
+out.mkdir(parents=True, exist_ok=True)
+res, spp = (160, 160), 64
+tiles = []
+for scene in S.SCENES:
+    row = []
+    for light in ("env", "area"):
+        t0 = time.time()
+        img = S.render(S.load_scene(scene, "chiang", light, res=res), spp, seed=0)
+        print(f"{scene} {light}: {time.time() - t0:.1f} s", flush=True)
+        row.append(S.to_srgb8(img))
+    tiles.append(np.concatenate(row, axis=1))
+gallery = np.concatenate([np.concatenate(tiles[:2], axis=1), np.concatenate(tiles[2:], axis=1)], axis=0)
+import mitsuba as mi  # noqa: E402
+
+mi.Bitmap(np.ascontiguousarray(gallery), mi.Bitmap.PixelFormat.RGB).write(str(out / "render_scenes.png"))
+models, note = S.compare_models()
+if note:
+    print("note:", note)
+panels = S.compare_panels("wavy", models, ("env", "area"), spp=spp, seed=0, res=res)
+labels = {(l, m): f"{m} (no plugins) | {l}" for l in ("env", "area") for m in models} if note else None
+S.write_compare(out / "render_fig8.png", panels, models, ("env", "area"), labels=labels)
+print("wrote", out / "render_scenes.png", out / "render_fig8.png")
