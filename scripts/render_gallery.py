@@ -22,9 +22,10 @@ for scene in S.SCENES:
         row.append(S.to_srgb8(img))
     tiles.append(np.concatenate(row, axis=1))
 gallery = np.concatenate([np.concatenate(tiles[:2], axis=1), np.concatenate(tiles[2:], axis=1)], axis=0)
-import mitsuba as mi  # noqa: E402
+from PIL import Image  # noqa: E402
 
-mi.Bitmap(np.ascontiguousarray(gallery), mi.Bitmap.PixelFormat.RGB).write(str(out / "render_scenes.png"))
+# 256 adaptive colours keep the doc image under 200 KB (the full-colour PNG is ~330 KB)
+Image.fromarray(gallery).quantize(256, dither=Image.Dither.FLOYDSTEINBERG).save(out / "render_scenes.png", optimize=True)
 models, note = S.compare_models()
 if note:
     print("note:", note)
