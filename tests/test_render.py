@@ -162,9 +162,9 @@ def test_bad_scene_options_are_refused(tmp_path):
 
 
 def test_deon2011_plugin_agrees_with_the_library_on_eval():
-    """fiberlab_deon2011's eval equals the library's deon2011 eval (times |cos theta_o|, Mitsuba's
-    convention, as its ``hair`` returns f |cos|) at random directions; fiberlab's frame (x, y, z) is
-    Mitsuba's local (y, x, z), the fiber tangent being Mitsuba's local y."""
+    """fiberlab_deon2011's eval equals the library's deon2011 S at random directions (Mitsuba's
+    ``hair`` also returns S itself: pbrt's f |cos theta|, tests/test_chiang2016.py); fiberlab's frame
+    (x, y, z) is Mitsuba's local (y, x, z), the fiber tangent being Mitsuba's local y."""
     pytest.importorskip("fiberlab.mitsuba")
     import drjit as dr
 
@@ -183,7 +183,6 @@ def test_deon2011_plugin_agrees_with_the_library_on_eval():
     si.wi = mi.Vector3f(wi[1], wi[0], wi[2])
     got = np.array(bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(wo[1], wo[0], wo[2])))
     want = np.array([np.array(c) for c in lib.eval(dr.llvm.Array3f(wi), dr.llvm.Array3f(wo))])
-    want = want * np.sqrt(np.maximum(1 - wo[0] ** 2, 0))[None, :]
     assert np.all(np.isfinite(got))
     np.testing.assert_allclose(got, want, rtol=2e-3, atol=1e-5 * float(want.max()))
 
