@@ -38,7 +38,7 @@ def splat(model, theta_i, iterations, n, res=(200, 100), seed=0, weights="paper"
 
     g = LatLong(*res)
     wo, w, _ = sample(model, _incident(model, theta_i, n), _uniforms(model, n, seed), iterations=iterations,
-                      weights=weights)
+                      weights=weights, stop=False)      # exactly `iterations` updates, as in the paper's figure
     to, po = angles(*wo)
     H, _, _ = np.histogram2d(np.asarray(to), np.asarray(po), bins=[g.theta_edges, g.phi_edges],
                              weights=np.asarray(w[0], dtype=np.float64))
