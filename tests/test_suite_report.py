@@ -98,6 +98,24 @@ def test_nonsep_beats_deon2011_tt_at_grazing_theta(store):
     assert (gap > 5 * floor).all(), (m.values, floor.values)
 
 
+def test_metrics_at_a_subset_of_mu_a_equal_the_full_ones(store):
+    """``suite run --metrics-mu-a``: the chosen absorption values get the numbers of a full
+    computation for R, TT and TRT (those lobes do not depend on the other channels; the rest lobe
+    does, through max_order, chosen for the least absorbing channel), the others NaN."""
+    from fiberlab.suite.store import task_simulation
+
+    sim = task_simulation(store, (0, 0, 0, 1))
+    full = model_metrics(sim, models=("nonsep", "deon2011"), supersample=2)
+    part = model_metrics(sim, models=("nonsep", "deon2011"), supersample=2, mu_a=[0.25])
+    lobes = dict(mu_a=0.25, lobe_total=["R", "TT", "TRT"])
+    np.testing.assert_allclose(part.sel(lobes).values, full.sel(lobes).values, rtol=1e-4, equal_nan=True)
+    assert np.isnan(part.sel(mu_a=0.0).values).all()
+    capped = model_metrics(sim, models=("deon2011",), mu_a=[0.25], max_supersample=1)
+    assert capped.attrs["supersample"] == 1
+    with pytest.raises(fl.FiberlabError, match="mu_a"):
+        model_metrics(sim, mu_a=[7.0])
+
+
 def test_model_metrics_rejects_bad_input():
     with pytest.raises(fl.FiberlabError):
         model_metrics(xr.Dataset())

@@ -2,6 +2,7 @@
 radians otherwise (--theta-i), as in the Python API."""
 from __future__ import annotations
 
+import functools
 import math
 import sys
 from pathlib import Path
@@ -300,6 +301,10 @@ def suite_run(
     workers: Optional[int] = typer.Option(None, help="LocalCluster workers (default: one per core)"),
     drjit_threads: Optional[int] = typer.Option(None, "--drjit-threads", help="Dr.Jit threads per worker (default: cores / workers locally)"),
     metrics: bool = typer.Option(True, "--metrics/--no-metrics", help="compute the model metrics (fiberlab.analysis.metrics)"),
+    metrics_mu_a: Optional[str] = typer.Option(None, "--metrics-mu-a",
+                                               help="compute the metrics at these mu_a only (default: all)"),
+    max_supersample: Optional[int] = typer.Option(None, "--max-supersample",
+                                                  help="cap the model images' sub-samples per bin and axis (default: 2-6 by lobe width)"),
 ):
     """Simulate every pending task of the grid into STORE (done tasks are skipped); exit 1 if any task failed."""
     from .suite import grid as sgrid
@@ -313,6 +318,11 @@ def suite_run(
         raise FiberlabError(f"--drjit-threads must be >= 1, got {drjit_threads}")
     check_scheduler(scheduler)
     metrics_fn = default_metrics() if metrics else None      # the hook: fails here, clearly, if absent
+    if metrics_fn is not None and (max_supersample is not None or metrics_mu_a is not None):
+        if max_supersample is not None and max_supersample < 1:
+            raise FiberlabError(f"--max-supersample must be >= 1, got {max_supersample}")
+        metrics_fn = functools.partial(metrics_fn, max_supersample=max_supersample,
+                                       mu_a=None if metrics_mu_a is None else parse_floats(metrics_mu_a, "--metrics-mu-a"))
     n = parse_count(rays, "--rays")
     sstore.create_store(store, g, n)           # a mismatching existing store is an error before anything runs
     console.print(f"grid: {g.n_tasks} tasks ({' x '.join(f'{len(getattr(g, a))} {a}' for a in sgrid.AXES)}), "

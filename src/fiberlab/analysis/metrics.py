@@ -117,17 +117,29 @@ def model_images(sim: xr.Dataset, models: Sequence[str] = MODELS, supersample: i
 
 
 def model_metrics(sim: xr.Dataset, models: Sequence[str] = MODELS, supersample: int | None = None,
-                  seconds: dict | None = None) -> xr.DataArray:
+                  seconds: dict | None = None, max_supersample: int | None = None,
+                  mu_a: Sequence[float] | None = None) -> xr.DataArray:
     """Every measure of every model against ``sim`` (the format fiberlab.simulate returns).
 
     Returns a DataArray (model, measure, mu_a, lobe_total) with the coordinates of the suite store;
     NaN where a model cannot be evaluated. attrs: ``supersample`` and ``seconds_<model>``.
+    ``max_supersample`` caps the automatic sub-sampling (``suite run --max-supersample``); ``mu_a``
+    restricts the metrics to these absorption values (``suite run --metrics-mu-a``; the rest NaN).
     """
     if "S" not in sim or "theta_i" not in sim.attrs:
         raise FiberlabError("model_metrics needs a simulation dataset (S and the theta_i attribute)")
+    if mu_a is not None:      # only these absorption values (the others NaN): the cost grows with the
+        wanted = [float(m) for m in mu_a]         # channels and, through max_order, with weak absorption
+        have = [m for m in sim.mu_a.values if any(abs(m - w) <= 1e-9 * max(1.0, abs(w)) for w in wanted)]
+        if not have:
+            raise FiberlabError(f"none of the metrics' mu_a {wanted} is in the simulation ({list(sim.mu_a.values)})")
+        part = model_metrics(sim.sel(mu_a=have), models, supersample, seconds, max_supersample)
+        return part.reindex(mu_a=sim.mu_a.values).assign_attrs(part.attrs)
     seconds = {} if seconds is None else seconds
     fib = fiber_of(sim)
     k = supersample_for(fib, sim.sizes["theta_o"]) if supersample is None else int(supersample)
+    if max_supersample is not None:       # a cap for large runs: narrow lobes keep some discretisation error
+        k = max(1, min(k, int(max_supersample)))
     images, _ = model_images(sim, models, k, seconds)
     ref = sim_images(sim)
     grid = LatLong(sim.sizes["phi"], sim.sizes["theta_o"])
