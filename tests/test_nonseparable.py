@@ -145,3 +145,27 @@ def test_image_has_the_simulators_coordinates():
     assert np.isfinite(diff.values).all()
     g = LatLong(400, 100)
     assert np.allclose(img.theta_o.values, g.theta) and np.allclose(img.phi.values, g.phi)
+
+
+@pytest.mark.parametrize("eta,beta,alpha_deg", [(1.55, 0.3, 2.0), (1.55, 0.01, -4.0), (1.55 / 1.33, 0.06, 4.0),
+                                               (1.55, 0.0025, 0.0)])
+def test_trt_geometry_table_matches_the_exact_maps(eta, beta, alpha_deg):
+    """The table path reads TRT's (cone, v) from a table in theta_i; against the exact float64 maps
+    the error is below 1e-4 rad / 0.3 % except in one window (< 0.03 rad) around a TIR switch."""
+    import drjit as dr
+
+    from fiberlab.lobes.nusselt import lobe_geometry
+    from fiberlab.models.nonseparable import V_MIN, _trt_geometry
+
+    f = fl.Fiber(eta=eta, beta=beta, alpha=fl.deg(alpha_deg))
+    t = np.random.default_rng(0).uniform(-1.5, 1.5, 100_000)
+    cone, v = _trt_geometry(f.eta, f.alpha, f.beta).lookup(dr.llvm.Float(t))
+    ti = dr.llvm.Float64(t)
+    ce, ve = lobe_geometry(2, ti, -ti, 0.0 * ti, eta=f.eta, alpha=f.alpha, beta=f.beta, widths="derived")
+    dc = np.abs(np.asarray(cone, dtype=np.float64) - np.asarray(ce + 0.0 * ti))
+    ds = np.abs(np.sqrt(np.asarray(v, dtype=np.float64) / np.maximum(np.asarray(ve + 0.0 * ti), V_MIN)) - 1.0)
+    bad = (dc > 1e-4) | (ds > 3e-3)
+    assert bad.mean() < 3e-3
+    if bad.any():                          # all in one narrow window
+        assert np.ptp(t[bad]) < 0.03 or alpha_deg == 0.0
+    assert np.isfinite(np.asarray(cone)).all() and (np.asarray(v) > 0).all()

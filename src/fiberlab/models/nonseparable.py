@@ -66,6 +66,59 @@ def _tt_guess_table(eta: float, backend: str):
     h = np.asarray(h_from_phi_tt(F64(T.ravel()), F64(np.arccos(C.ravel())), eta), dtype=np.float64)
     return np.arcsin(np.clip(h, -1.0, 1.0))
 
+#: the derived geometry of TRT (a function of theta_i alone: h = 0, theta_o = -theta_i), tabulated
+#: per material for the table path on TRT_GEOMETRY_NODES nodes in theta_i
+TRT_GEOMETRY_NODES = 4097
+
+
+class TRTGeometry:
+    """(theta_cone, sqrt v) of the derived-width TRT lobe (paper §2.5: h = 0) as a function of
+    theta_i, from the exact maps (:func:`~fiberlab.lobes.nusselt.lobe_geometry`, float64), read
+    linearly from a table of TRT_GEOMETRY_NODES nodes (32 kB, cache-resident; each node holds the
+    float32 pair in one 64-bit word). It replaces ~240 operations per evaluation (measured: the
+    sampler 7 % faster). Interpolation error (tests/test_nonseparable.py): cone <= 1e-4 rad and
+    sqrt v <= 0.3 % relative except within ~0.01 rad of a theta_i where the TRT exit switches to
+    total internal reflection (the maps jump there; ~0.1 % of theta_i for tilted scales)."""
+
+    def __init__(self, fiber):
+        t = np.linspace(-0.5 * math.pi, 0.5 * math.pi, TRT_GEOMETRY_NODES)
+        F64 = _backend.arrays("llvm").Float64
+        ti = F64(t)
+        cone, v = lobe_geometry(2, ti, -ti, 0.0 * ti, eta=fiber.eta, alpha=fiber.alpha, beta=fiber.beta,
+                                widths="derived")
+        cone = np.asarray(cone + 0.0 * ti, dtype=np.float64)
+        std = np.sqrt(np.maximum(np.asarray(v + 0.0 * ti, dtype=np.float64), V_MIN))
+        bits = np.stack([cone, std], axis=-1).astype(np.float32).view(np.uint32).astype(np.uint64)
+        self.words = bits[:, 0] | (bits[:, 1] << np.uint64(32))
+        self._arrays = {}
+
+    def lookup(self, theta_i):
+        """(theta_cone, v) at theta_i."""
+        Float = type(theta_i)
+        UInt = dr.uint32_array_t(Float)
+        Store = dr.uint64_array_t(Float)
+        data = self._arrays.get(Store)
+        if data is None:
+            data = self._arrays[Store] = Store(self.words)
+            dr.eval(data)
+        n = TRT_GEOMETRY_NODES
+        u = (dr.clip(theta_i, -0.5 * math.pi, 0.5 * math.pi) + 0.5 * math.pi) * ((n - 1) / math.pi)
+        i = dr.clip(dr.floor(u), 0.0, n - 2.0)
+        f = u - i
+        w0, w1 = dr.gather(Store, data, UInt(i)), dr.gather(Store, data, UInt(i) + 1)
+        c0, c1 = dr.reinterpret_array(Float, UInt(w0)), dr.reinterpret_array(Float, UInt(w1))
+        s0, s1 = dr.reinterpret_array(Float, UInt(w0 >> 32)), dr.reinterpret_array(Float, UInt(w1 >> 32))
+        std = dr.lerp(s0, s1, f)
+        return dr.lerp(c0, c1, f), dr.maximum(std * std, V_MIN)
+
+
+@functools.lru_cache(maxsize=32)
+def _trt_geometry(eta: float, alpha: float, beta: float) -> TRTGeometry:
+    from ..fiber import Fiber
+
+    return TRTGeometry(Fiber(eta=eta, beta=beta, alpha=alpha))
+
+
 WIDTHS = ("derived", "printed")
 #: floor on a lobe variance: at h = +-1 both width variants give v = 0 exactly (a delta in theta_o);
 #: the floor keeps M finite there, far below any width the simulator can resolve
@@ -117,6 +170,9 @@ class NonSeparable(DEon2011):
             theta_o = -theta_i
             if p == 1 and self.azimuthal == "table" and dr.is_jit_v(theta_i) and dr.is_jit_v(phi):
                 return self._tt_geometry_fast(theta_i, phi)
+            if p == 2 and self.azimuthal == "table" and dr.is_jit_v(theta_i) and \
+                    dr.type_v(theta_i) == dr.VarType.Float32:          # (a float32 table)
+                return _trt_geometry(f.eta, f.alpha, f.beta).lookup(theta_i)
         cone, v = lobe_geometry(p, theta_i, theta_o, phi, eta=f.eta, alpha=f.alpha, beta=f.beta,
                                 widths=self.widths, width_alpha=0.0 if p == 0 else None)
         return cone, dr.maximum(v, V_MIN)

@@ -280,7 +280,7 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
             cone, v = lobe_geometry(model, p, theta_i, theta_r, phi0)
             sel = p_sel == p
             cone_c, v_c = dr.select(sel, cone, cone_c), dr.select(sel, v, v_c)
-    _evaluate(probs, p_sel, g, std_n, cone_c, v_c)
+    _evaluate(p_sel, g, std_n, cone_c, v_c)      # (the probabilities are re-read where needed)
     lane = lane + (cone_c, v_c)
 
     def step(theta_r, *lane):            # one fixed-point update θ_r ← sampleM(v(φ), θ_cone(φ)), φ(θ_d)
@@ -331,18 +331,23 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
             # every update (a few gathers per lane are far cheaper than a geometry evaluation)
             dr.eval(theta_r, converged_at)
             running = iterated
-            state = (start, dr.zeros(UInt32, dr.width(h)), converged_at) + lane
+            sub = lane
+            if len(varying) == 1:       # one iterated order (TT): its lane constants are numbers
+                p1 = varying[0]
+                sub = ((theta_i, p1, float(p1), h, g, math.sqrt(azimuthal_variance(model, p1)) if p1 else 0.0, 0.0)
+                       + lane[7:10] + (0.0, 1.0))
+            state = (start, dr.zeros(UInt32, dr.width(h)), converged_at) + sub
             idx = dr.arange(UInt32, dr.width(h))
             for _ in range(iterations):
                 keep = dr.compress(running)
                 if dr.width(keep) == 0:
                     break
                 idx = dr.gather(UInt32, idx, keep)
-                state = body(*[dr.gather(type(x), x, keep) for x in state])
+                state = body(*[dr.gather(type(x), x, keep) if dr.is_jit_v(x) else x for x in state])
                 dr.scatter(theta_r, state[0], idx)
                 dr.scatter(converged_at, state[2], idx)
                 running = cond(*state)
-                dr.eval(theta_r, converged_at, running, state)
+                dr.eval(theta_r, converged_at, running, [x for x in state if dr.is_jit_v(x)])
     # final azimuth consistent with the sampled θ_r
     phi = azimuth(0.5 * (theta_r - theta_i), *lane)
     wo = direction(theta_r, phi_i + phi)
