@@ -289,18 +289,33 @@ def _metrics(ds: xr.Dataset, status: dict) -> tuple[xr.DataArray, xr.DataArray, 
     return m, n, done
 
 
+def _first_measured_mu_a(m: xr.DataArray) -> float:
+    """The first absorption value with any finite metric (``suite run --metrics-mu-a`` may leave the
+    others NaN); the store's first value when none is."""
+    for mu in m.mu_a.values:
+        if bool(np.isfinite(m.sel(mu_a=mu).values).any()):
+            return float(mu)
+    return float(m.mu_a.values[0])
+
+
+#: a lobe enters the headline numbers where the simulation puts at least this fraction of the
+#: incident power into it: rel L1 divides by the MC lobe's energy, and lobes of a few hundred
+#: photons (TT at grazing incidence, TRT of a strongly absorbing fiber) would dominate any mean
+HEADLINE_MIN_ENERGY = 1e-3
+
+
 def heatmaps(ds, status, out: Path) -> Section:
     from matplotlib.colors import LogNorm
 
-    sec = Section("Error maps", "Relative L1 error Σ|S_model − S_MC| dΩ / Σ S_MC dΩ per lobe over (β, θi), one row "
-                  "per scale tilt α, at each η and μa = the store's first absorption value; grey: not done. "
-                  "Shared logarithmic colour scale.")
     m, _, done = _metrics(ds, status)
+    mu0 = _first_measured_mu_a(m)
+    sec = Section("Error maps", "Relative L1 error Σ|S_model − S_MC| dΩ / Σ S_MC dΩ per lobe over (β, θi), one row "
+                  f"per scale tilt α, at each η and μa = {mu0:g} (the first absorption value with metrics); "
+                  "grey: not done or no metrics. Shared logarithmic colour scale.")
     if not done.any():
         sec.notes.append("skipped: no task is done")
         return sec
     plt = _plt()
-    mu0 = float(ds.mu_a.values[0])
     betas, thetas, alphas = ds.beta.values, ds.theta_i.values, ds.alpha.values
     for ie, eta in enumerate(ds.eta.values):
         for model in ds.model.values:
@@ -339,11 +354,15 @@ def headline_table(ds: xr.Dataset, status: dict) -> dict:
     m, n, done = _metrics(ds, status)
     mask = xr.DataArray(done, dims=("eta", "beta", "alpha", "theta_i"),
                         coords={d: ds[d].values for d in ("eta", "beta", "alpha", "theta_i")})
+    energy = ds["energy"].load()
+    energy = xr.concat([energy, energy.sum("lobe").expand_dims(lobe=["total"])], dim="lobe")
+    energy = energy.rename(lobe="lobe_total")
+    mask = mask & (energy >= HEADLINE_MIN_ENERGY)
     out = {"models": {}, "beats": {}}
     for model in m.model.values:
         out["models"][str(model)] = {}
         for lobe in REPORT_LOBES:
-            v = m.sel(model=model, lobe_total=lobe).where(mask).values.ravel()
+            v = m.sel(model=model, lobe_total=lobe).where(mask.sel(lobe_total=lobe)).values.ravel()
             v = v[np.isfinite(v)]
             out["models"][str(model)][lobe] = (float(np.median(v)) if v.size else math.nan,
                                                float(np.mean(v)) if v.size else math.nan, int(v.size))
@@ -353,8 +372,8 @@ def headline_table(ds: xr.Dataset, status: dict) -> dict:
                 continue
             out["beats"][other] = {}
             for lobe in REPORT_LOBES:
-                a = m.sel(model="nonsep", lobe_total=lobe).where(mask)
-                b = m.sel(model=other, lobe_total=lobe).where(mask)
+                a = m.sel(model="nonsep", lobe_total=lobe).where(mask.sel(lobe_total=lobe))
+                b = m.sel(model=other, lobe_total=lobe).where(mask.sel(lobe_total=lobe))
                 floor = BEATS_SIGMAS * n.sel(lobe_total=lobe)
                 ok = np.isfinite(a) & np.isfinite(b) & np.isfinite(floor)
                 gap = (b - a).where(ok)
@@ -367,8 +386,9 @@ def headline_table(ds: xr.Dataset, status: dict) -> dict:
 
 def table_section(ds, status) -> Section:
     t = headline_table(ds, status)
-    sec = Section("Headline numbers", "Relative L1 error over every done task and absorption value (median / mean, n = "
-                  f"simulations × μa). 'nonsep vs X': how often nonsep's error is lower than X's by more than "
+    sec = Section("Headline numbers", "Relative L1 error over every done task and absorption value with metrics "
+                  f"(median / mean, n = simulations × μa), where the simulation puts at least {HEADLINE_MIN_ENERGY:g} "
+                  "of the incident power into the lobe. 'nonsep vs X': how often nonsep's error is lower than X's by more than "
                   f"{BEATS_SIGMAS:g} × the MC noise floor of that simulation (better), higher by more (worse), or "
                   "within it (tie).")
     rows = ["<table><tr><th>model</th>" + "".join(f"<th>{l} median</th><th>{l} mean</th>" for l in REPORT_LOBES) + "<th>n</th></tr>"]
