@@ -6,7 +6,7 @@
   sample weight's mean equals the BSDF's albedo integrated independently by uniform sphere sampling;
 * robustness: random and grazing incidences give finite, non-negative weights and pdfs;
 * parameters: errors are clear; traverse/update rebuilds the model;
-* a curve render in the default (recorded, symbolic) mode is finite and repeatable.
+* a curve render in the default (recorded, symbolic) mode is finite and repeatable (to rounding).
 """
 from __future__ import annotations
 
@@ -194,8 +194,14 @@ def test_curve_render_is_finite_and_repeatable(mi, tmp_path):
     })
     a = np.asarray(mi.render(scene, spp=4, seed=7))
     b = np.asarray(mi.render(scene, spp=4, seed=7))
+    c = np.asarray(mi.render(scene, spp=4, seed=8))
     assert np.isfinite(a).all() and (a >= 0).all()
-    np.testing.assert_array_equal(a, b)
+    # same paths; with the default Gaussian film filter a sample is also added into neighbouring
+    # pixels that other threads write, so the order of the atomic adds (hence the last float32 bit)
+    # depends on scheduling: equal to rounding. The render CLI's scenes use a box filter and are
+    # bit-identical per seed (tests/test_render.py).
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    assert np.abs(a - c).max() > 1e-3       # another seed: other paths
     assert a.std() > 0                      # the hair is in the picture
 
 

@@ -4,7 +4,8 @@ Per sample (all random numbers drawn once, u = (u_h, u_p, u_g1, u_g2, u_m1, u_m2
 
 1. h = 2 u_h - 1 (uniform offset);
 2. the order p from the attenuation proxy P(p | h) = Ā_p(h) / Σ_q Ā_q(h), Ā the channel mean of
-   A(p, h) at θ_d = -θ_i (the exit angle is not known yet; MATH.md §2.2 step 2);
+   A(p, h) at θ_d = -θ_i (the exit angle is not known yet; MATH.md §2.2 step 2), with |θ_i|
+   rounded to the nearest of PROXY_LEVELS and read from a table in h (:class:`PdfTables`);
 3. a Gaussian offset g (Box-Muller) for the azimuth;
 4. the fixed-point iteration, starting on the specular cone θ_r = -θ_i:
        θ_d = (θ_r - θ_i)/2  →  φ = Φ(p, h; η'(θ_d)) + sqrt(v_p,N) g
@@ -19,7 +20,8 @@ The pdf is the density this procedure draws, up to the paper's residual term (Ap
 
     pdf(ω_o) = Σ_p M_p(θ_o; φ) · ½ ∫ P(p|h) D_p(φ - Φ(p, h; η'(θ_d))) dh
 
-(MATH.md §2.2) with the same Gauss-Legendre rule as N_p. Weights: ``"eval"`` (default) is
+(MATH.md §2.2) with the same Gauss-Legendre rule as N_p, its azimuthal factor tabulated per proxy
+level like N_p (:class:`PdfTables`; docs/sampling.md "Speed"). Weights: ``"eval"`` (default) is
 S(ω_i, ω_o) / pdf — unbiased whenever pdf is the true density, which is what multiple importance
 sampling needs; ``"paper"`` is A(p, h) / P(p | h) with A at the final θ_d (the paper's
 pseudo-code), unbiased only where the residual vanishes. Both are measured in
@@ -295,7 +297,7 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
     tol = DEFAULT_TOLERANCE if tolerance is None else float(tolerance)
     symbolic = dr.flag(dr.JitFlag.SymbolicScope)
     start = theta_r
-    iterated = Bool(False) | (p_sel == P + 2)
+    iterated = dr.zeros(Bool, dr.width(h))      # lanes of an iterated order
     for p in varying:
         iterated = iterated | (p_sel == p)
     not_yet = iterations                  # converged_at == iterations also means: not converged
