@@ -14,12 +14,12 @@ Known, documented differences (see the module report):
 * Mitsuba evaluates the Beckmann Smith G1 with Walter's rational approximation, which overestimates
   G1 by up to +0.31 % (measured); over a path this biases the peer's energies up by ~5e-4 relative at
   (theta_i, beta) = (1, 0.3) — far below the 2^21-ray noise used here.
-* the "rest" lobe at mu_a = 0 is excluded from the fast comparison: fiberlab's Russian roulette
-  (survival 0.95 per interface after 8 segments, weight / 0.95^k) meets paths trapped by total internal
-  reflection whose escape probability per interaction is ~1 % (measured with the peer: the surviving
-  fraction decays ~0.991 per interaction), so fiberlab's rest-lobe estimator has *infinite variance* at
-  mu_a = 0 for near-smooth fibers: typically low by ~10 %, occasionally far high, with an
-  ``energy_stderr`` that does not describe it. It is exercised by the slow, xfail test below.
+* the "rest" lobe at mu_a = 0 is excluded from the fast comparison: paths trapped by total internal
+  reflection escape with ~1 % probability per interaction (measured with the peer: the surviving
+  fraction decays ~0.991 per interaction), so this lobe needs long paths and many rays. The Russian
+  roulette fiberlab once used (survival 0.95 per interface) had infinite variance on exactly these
+  paths; it was removed (simulator/tracer.py), and the slow test below checks the rest lobe at
+  mu_a = 0 against the peer with 2^24 rays.
 """
 from __future__ import annotations
 
@@ -160,8 +160,6 @@ def test_smooth_R_closed_form():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="fiberlab's RR estimator of the rest lobe has infinite variance "
-                                        "at mu_a = 0 for near-smooth fibers (see module docstring)")
 def test_rest_lobe_mu0_long_paths():
     theta_i, beta, rays = 0.0, 0.02, 2**24
     peer = trace_with_mitsuba(theta_i, ETA, beta, rays, mu_a=(0.0,), resolution=(8, 8), seed=5,
