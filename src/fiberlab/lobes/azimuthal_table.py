@@ -130,6 +130,20 @@ def _catmull_rom(t):
             0.5 * (t3 - t2))
 
 
+def pack_float32_pairs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """uint64 words holding the float32 bits of ``lo`` (low half) and ``hi`` (high half): two
+    neighbouring table values fetched by one 64-bit gather (read back with :func:`unpack_float32_pair`)."""
+    a = np.asarray(lo, dtype=np.float32).view(np.uint32).astype(np.uint64)
+    b = np.asarray(hi, dtype=np.float32).view(np.uint32).astype(np.uint64)
+    return a | (b << np.uint64(32))
+
+
+def unpack_float32_pair(Float, word):
+    """(lo, hi) as ``Float`` from gathered words of :func:`pack_float32_pairs`."""
+    UInt = dr.uint32_array_t(Float)
+    return dr.reinterpret_array(Float, UInt(word)), dr.reinterpret_array(Float, UInt(word >> 32))
+
+
 def _cells(grids) -> int:
     return sum(n_phi * (n_cos + 2) for n_phi, n_cos in grids.values())
 
@@ -245,8 +259,7 @@ class AzimuthalTable:
                         blk = self._blocks[i]
                         i += 1
                         if single:
-                            bits = blk.astype(np.float32).view(np.uint32).astype(np.uint64)
-                            w = (bits[:, :-1] | (bits[:, 1:] << np.uint64(32))).ravel()
+                            w = pack_float32_pairs(blk[:, :-1], blk[:, 1:]).ravel()
                         else:
                             w = blk.ravel()
                         words.append(w)
@@ -303,9 +316,7 @@ class AzimuthalTable:
                 acc = 0.0
                 for m in range(len(w)):
                     if packed:
-                        word = dr.gather(Store, data, idx + m * row)
-                        a = dr.reinterpret_array(Float, UInt(word))
-                        b = dr.reinterpret_array(Float, UInt(word >> 32))
+                        a, b = unpack_float32_pair(Float, dr.gather(Store, data, idx + m * row))
                     else:
                         a = dr.gather(Float, data, idx + m * row)
                         b = dr.gather(Float, data, idx + (m * row + 1))

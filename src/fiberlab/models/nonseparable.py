@@ -42,6 +42,7 @@ from ..errors import FiberlabError
 from ..frame import eta_perp
 from ..grid import LOBES
 from ..lobes.nusselt import _phi_tt_gamma, cone_angle, h_from_phi_tt, lobe_geometry, variance_derived
+from ..lobes.azimuthal_table import pack_float32_pairs, unpack_float32_pair
 from .deon2011 import DEon2011
 
 __all__ = ["NonSeparable", "WIDTHS", "V_MIN", "TT_NEWTON_STEPS"]
@@ -88,8 +89,7 @@ class TRTGeometry:
                                 widths="derived")
         cone = np.asarray(cone + 0.0 * ti, dtype=np.float64)
         std = np.sqrt(np.maximum(np.asarray(v + 0.0 * ti, dtype=np.float64), V_MIN))
-        bits = np.stack([cone, std], axis=-1).astype(np.float32).view(np.uint32).astype(np.uint64)
-        self.words = bits[:, 0] | (bits[:, 1] << np.uint64(32))
+        self.words = pack_float32_pairs(cone, std)
         self._arrays = {}
 
     def lookup(self, theta_i):
@@ -105,9 +105,8 @@ class TRTGeometry:
         u = (dr.clip(theta_i, -0.5 * math.pi, 0.5 * math.pi) + 0.5 * math.pi) * ((n - 1) / math.pi)
         i = dr.clip(dr.floor(u), 0.0, n - 2.0)
         f = u - i
-        w0, w1 = dr.gather(Store, data, UInt(i)), dr.gather(Store, data, UInt(i) + 1)
-        c0, c1 = dr.reinterpret_array(Float, UInt(w0)), dr.reinterpret_array(Float, UInt(w1))
-        s0, s1 = dr.reinterpret_array(Float, UInt(w0 >> 32)), dr.reinterpret_array(Float, UInt(w1 >> 32))
+        c0, s0 = unpack_float32_pair(Float, dr.gather(Store, data, UInt(i)))
+        c1, s1 = unpack_float32_pair(Float, dr.gather(Store, data, UInt(i) + 1))
         std = dr.lerp(s0, s1, f)
         return dr.lerp(c0, c1, f), dr.maximum(std * std, V_MIN)
 

@@ -326,7 +326,7 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
             # soon as all its lanes have converged; lanes of other orders start out converged
             theta_r, _, converged_at, *_ = dr.while_loop(
                 (theta_r, one, converged_at) + lane,
-                lambda t, it, c, *l: cond(t, it, c, *l) & (c == not_yet), body,
+                lambda *state: cond(*state) & iterated, body,
                 label="fiberlab.fixed_point", mode="symbolic")
         else:
             # bulk calls: iterate only the lanes still running, gathered into dense arrays after
@@ -430,12 +430,17 @@ def _longitudinals(model, theta_i, theta_o, phi):
     return [model.longitudinal(p, theta_i, theta_o, phi) for p in range(orders(model) + 2)]
 
 
-def pdf(model, wi, wo):
-    """Solid-angle density of :func:`sample` (up to the paper's residual): MATH.md §2.2."""
+def _pair_angles(model, wi, wo):
+    """(θ_i, θ_o, φ = φ_o - φ_i wrapped to [-π, π)) of a direction pair in the model's Float."""
     Float = model.Float
     theta_i, phi_i = angles(Float(wi[0]), Float(wi[1]), Float(wi[2]))
     theta_o, phi_o = angles(Float(wo[0]), Float(wo[1]), Float(wo[2]))
-    phi = wrap_pi(phi_o - phi_i)
+    return theta_i, theta_o, wrap_pi(phi_o - phi_i)
+
+
+def pdf(model, wi, wo):
+    """Solid-angle density of :func:`sample` (up to the paper's residual): MATH.md §2.2."""
+    theta_i, theta_o, phi = _pair_angles(model, wi, wo)
     return _pdf_from(model, theta_i, theta_o, phi, _longitudinals(model, theta_i, theta_o, phi))
 
 
@@ -445,9 +450,6 @@ def eval_and_pdf(model, wi, wo):
     shared = getattr(model, "eval_with_longitudinals", None)
     if shared is None:
         return model.eval(wi, wo), pdf(model, wi, wo)
-    Float = model.Float
-    theta_i, phi_i = angles(Float(wi[0]), Float(wi[1]), Float(wi[2]))
-    theta_o, phi_o = angles(Float(wo[0]), Float(wo[1]), Float(wo[2]))
-    phi = wrap_pi(phi_o - phi_i)
+    theta_i, theta_o, phi = _pair_angles(model, wi, wo)
     Ms = _longitudinals(model, theta_i, theta_o, phi)
     return shared(theta_i, theta_o, phi, Ms), _pdf_from(model, theta_i, theta_o, phi, Ms)
