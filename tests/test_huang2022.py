@@ -5,6 +5,7 @@
 * analytic limits: at small roughness and no tilt, R and TT energies are the smooth fiber's
   (1/2) int F dh and (1/2) int (1 - F)^2 dh; absorption leaves R alone and scales TT down;
 * the quadrature: R at the default node count equals a 32x denser rule to 1e-3 (relative L1);
+* the suite's binned image (the last event integrated over the bins) is the point image's model;
 * white furnace: the lobe energies at mu_a = 0 sum to <= 1 + 1e-3 without energy compensation,
   and the compensation raises them (the facets' single-scattering loss put back);
 * sampling: chi-square of sample against pdf (both distributions), E[weight] = int S d omega,
@@ -143,6 +144,32 @@ def test_r_quadrature_error_against_a_converged_rule():
                                                                                    supersample=1)
     Ra, Rb = a["S"].sel(lobe="R").values, b["S"].sel(lobe="R").values
     assert np.abs(Ra - Rb).sum() / Rb.sum() < 1e-3
+
+
+def test_binned_image_is_the_point_image_with_the_last_event_integrated_over_the_bins():
+    """image_bins (each node's last event scattered through a stratified facet set and tallied per
+    bin) images the same model as the point path: on a wide lobe (beta 0.3, where 6 x 6 points per bin
+    are converged) lobe energies agree to 1e-3 and the images of R, TT, TRT to relative L1 < 0.02
+    (measured 0.001-0.003); negative control: the point image 0.05 rad away differs by > 0.1
+    (measured 0.16-0.27); and the binned image is deterministic."""
+    m = _model(beta=0.3, alpha_deg=2.0, mu_a=(0.0, 0.5))
+    res = (60, 30)
+    binned = m.image_bins(0.5, resolution=res)
+    points = m.image(0.5, resolution=res, supersample=6)
+    moved = m.image(0.55, resolution=res, supersample=6)
+    solid = fl.grid.LatLong(*res).solid_angle[None, :, None]
+
+    def rel_l1(a, b):
+        return float((np.abs(a - b) * solid).sum() / (np.abs(b) * solid).sum())
+
+    for lobe in ("R", "TT", "TRT"):
+        b, p, q = (d["S"].sel(lobe=lobe).values for d in (binned, points, moved))
+        np.testing.assert_allclose(binned["energy"].sel(lobe=lobe).values, points["energy"].sel(lobe=lobe).values,
+                                   rtol=1e-3)
+        assert rel_l1(b, p) < 0.02, lobe
+        assert rel_l1(q, p) > 0.1, lobe
+    again = m.image_bins(0.5, resolution=res)
+    assert np.array_equal(again["S"].values, binned["S"].values)
 
 
 @pytest.mark.parametrize("microfacets,theta_i", [("beckmann", 0.0), ("beckmann", 1.2), ("ggx", 0.6)])

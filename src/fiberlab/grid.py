@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import drjit as dr
 import numpy as np
 
 LOBES = ("R", "TT", "TRT", "TRRT", "rest")
@@ -44,3 +45,14 @@ class LatLong:
 
     def coords(self) -> dict:
         return {"theta_o": self.theta, "phi": self.phi}
+
+
+def bin_index(w, grid: LatLong, UInt32):
+    """The bin (theta_o row-major, then phi) of the unit direction ``w`` = (x, y, z) on ``grid``,
+    as the simulator tallies it (phi_i = 0: phi = atan2(z, y)); directions on an edge go to the
+    upper bin, the poles to the first and last rows."""
+    theta_o = dr.asin(dr.clip(w[0], -1.0, 1.0))
+    phi = dr.atan2(w[2], w[1])
+    i_t = UInt32(dr.clip(dr.floor((theta_o * dr.inv_pi + 0.5) * grid.n_theta), 0, grid.n_theta - 1))
+    i_p = UInt32(dr.clip(dr.floor((phi * dr.inv_two_pi + 0.5) * grid.n_phi), 0, grid.n_phi - 1))
+    return i_t * grid.n_phi + i_p

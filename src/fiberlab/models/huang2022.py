@@ -57,10 +57,11 @@ import math
 
 import drjit as dr
 import numpy as np
+from scipy import sparse
 
 from ..errors import FiberlabError
 from ..frame import direction
-from ..grid import LOBES
+from ..grid import LOBES, bin_index
 from ..lobes.rough_interface import (dot, facet_weight, half_vector_reflection, half_vector_refraction,
                                      jacobian_reflection, jacobian_refraction, reflect, refract,
                                      sample_facet, scattered_density, shading_frame)
@@ -75,6 +76,16 @@ __all__ = ["Huang2022", "radical_inverse", "PRIMES"]
 _MIN_CROSS_SECTION2 = 1e-12
 #: cosine grid of the energy-compensation tables
 _E_TABLE_SIZE = 65
+#: last-event facets per order of :meth:`Huang2022.image_bins` (shared out among the nodes) for
+#: beta <= IMAGE_FACETS_BETA, and in proportion to beta above it up to IMAGE_FACETS_MAX: a wider
+#: lobe spreads them over proportionally more bins (the measured error: docs/huang2022.md §6)
+IMAGE_FACETS_PER_ORDER = 1 << 20
+IMAGE_FACETS_BETA = 0.02
+IMAGE_FACETS_MAX = 1 << 23
+#: the R2 sequence's increments (1/g, 1/g^2, g the plastic number): the per-node shift of the facet set
+_R2 = (0.7548776662466927, 0.5698402909980532)
+#: largest float32 below 1 (a uniform must stay in [0, 1))
+_ONE_MINUS = 0.99999994
 
 
 #: bases of the radical inverses of the internal facets' uniforms (two per facet, orders up to 8)
@@ -388,6 +399,98 @@ class Huang2022(FiberModel):
         _, _, sel_j, sel_p, found, last_j, last_p = dr.while_loop(
             state, lambda j, *s: j < self._p["n"], body_find, label="fiberlab.huang2022.find")
         return dr.select(found, sel_j, last_j), dr.select(found, sel_p, last_p), total
+
+    # -- the suite's image: each node's last event integrated over the bins ---------------------------
+    def image_bins(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
+        """The bin averages of S on the simulator's grid (:meth:`FiberModel.image_bins`), with the last
+        event integrated over each bin instead of evaluated at ``supersample``^2 points per bin.
+
+        S_p = sum_j w_j T_jp f_jp(w_o), and f_jp is the density of the direction in which the last
+        facet sends the path's photon. So the bin average of S_p is sum_j w_j T_jp P_jp(bin) / Omega_bin,
+        with P_jp(bin) the probability that the last event leaves into the bin: at every node, a
+        stratified set of about IMAGE_FACETS_PER_ORDER (scaled with beta) / N facets m ~ D(m)|m.n_s| (a Cranley-Patterson
+        shift per node) is scattered exactly as the simulator scatters (facet weight, the Fresnel
+        factor of the event, G1 of the scattered ray, the side conditions) and tallied in the bin it
+        leaves into. The nodes and the internal facets are the model's own, so this is the same model;
+        the error is the facet set's, measured against the point path in docs/huang2022.md. The cost
+        does not grow with the image's sub-sampling (``supersample`` is not used)."""
+        theta_i, g, _, _ = self._image_grid(theta_i, resolution, 1)
+        F, UInt32 = self.Float, self.mod.UInt32
+        n_nodes = self.n_nodes
+        facets = min(IMAGE_FACETS_PER_ORDER * max(1.0, self.fiber.beta / IMAGE_FACETS_BETA), IMAGE_FACETS_MAX)
+        side = max(1, int(math.ceil(math.sqrt(facets / n_nodes))))
+        per_node = side * side
+        # the paths up to their last interface, once per node
+        st_i, ct_i = F(math.sin(theta_i)), F(math.cos(theta_i))
+        gv = self._visible_half_arc(st_i, ct_i)
+        w, paths = self._paths(dr.arange(UInt32, n_nodes), st_i, ct_i, gv)
+        # every lane one (node, facet cell): stratified facet uniforms, shifted per node by the R2
+        # sequence so that the nodes' facet sets do not repeat one another
+        lane = dr.arange(UInt32, n_nodes * per_node)
+        j = lane // per_node
+        cell = lane % per_node
+        jf = F(j)
+        v1 = (F(cell // side) + jf * _R2[0]) * (1.0 / side)
+        v2 = (F(cell % side) + jf * _R2[1]) * (1.0 / side)
+        u1 = dr.minimum(v1 - dr.floor(v1), _ONE_MINUS)
+        u2 = dr.minimum(v2 - dr.floor(v2), _ONE_MINUS)
+        n_mu = len(self.fiber.mu_a)
+        n_bins = g.n_theta * g.n_phi
+        S = np.zeros((len(LOBES), n_mu, g.n_theta, g.n_phi))
+        inv_omega = 1.0 / (g.solid_angle[:, None] * per_node)
+        node = np.arange(n_nodes * per_node) // per_node
+        for p, path in enumerate(paths):
+            node_T = dr.zeros(F, n_nodes) + w * path.T
+            node_L = dr.zeros(F, n_nodes) + path.L
+            state = [node_T, node_L, path.cg + 0.0 * node_T, path.sg + 0.0 * node_T,
+                     *(c + 0.0 * node_T for c in path.i), *(c + 0.0 * node_T for v in path.frame for c in v)]
+            dr.eval(state)
+            at = [dr.gather(F, x, j) for x in state]
+            lane_path = _Path(tuple(at[4:7]), (tuple(at[7:10]), tuple(at[10:13]), tuple(at[13:16])),
+                              at[2], at[3], path.inside, at[0], at[1])
+            o, weight = self._scatter_last(lane_path, u1, u2)
+            weight = weight * lane_path.T
+            binned = bin_index(o, g, UInt32)
+            dr.eval(binned, weight)
+            base = np.asarray(weight, dtype=np.float64)
+            keep = base > 0.0
+            # H[j, bin]: node j's photons leaving into the bin; the channels differ by exp(-mu_a L_j)
+            # (lanes are node-major, so the rows need no sorting; duplicate bins add up in products)
+            indptr = np.concatenate(([0], np.cumsum(np.bincount(node[keep], minlength=n_nodes))))
+            H = sparse.csr_matrix((base[keep], np.asarray(binned, dtype=np.int32)[keep], indptr),
+                                  shape=(n_nodes, n_bins))
+            li = LOBES.index(_bucket(p))
+            if path.inside:
+                A = np.exp(-np.outer(self.fiber.mu_a, np.asarray(node_L, dtype=np.float64)))
+                hist = (H.T @ A.T).T                             # (channel, bin)
+            else:
+                hist = np.broadcast_to(np.ones(n_nodes) @ H, (n_mu, n_bins))
+            S[li] += hist.reshape(n_mu, g.n_theta, g.n_phi) * inv_omega
+        return self._image_dataset(S, g, theta_i)
+
+    def _scatter_last(self, path: _Path, u1, u2):
+        """(w_o, weight): the path's photon scattered at its last interface through the facet drawn
+        from (u1, u2), with the simulator's weight of leaving there (facet weight x Fresnel factor of
+        the event x G1 of the scattered ray; 0 where it does not leave the fiber)."""
+        beta, dist, eta = self._p["beta"], self.fiber.microfacets, self._p["eta"]
+        ns = path.frame[0]
+        i = path.i
+        cos_in = dot(i, ns)
+        m = sample_facet(path.frame, u1, u2, beta, dist)
+        c = dot(i, m)
+        weight = facet_weight(c, cos_in, dot(m, ns), beta, dist) * self._compensation(cos_in, path.inside)
+        if not path.inside:
+            o = reflect(i, m)
+            cos_on = dot(o, ns)
+            weight = weight * fresnel_dielectric(c, eta) * dr.select(cos_on > 0.0, smith_g1(cos_on, beta, dist), 0.0)
+        else:
+            o, ok = refract(i, m, eta)
+            cos_on = dot(o, ns)
+            weight = weight * (1.0 - fresnel_dielectric(c, 1.0 / eta)) * dr.select(
+                ok & (cos_on < 0.0), smith_g1(-cos_on, beta, dist), 0.0)
+        out = o[1] * path.cg + o[2] * path.sg > 0.0
+        weight = dr.select(out & (cos_in > 0.0), weight, 0.0)
+        return o, weight
 
     # -- the FiberModel interface ------------------------------------------------------------------------
     def lobes(self, theta_i, theta_o, phi):
