@@ -5,6 +5,7 @@ these machines are shared and noisy: only ratios measured side by side mean some
 """
 from __future__ import annotations
 
+import os
 import time
 
 PAPER_MU_A = (0.0, 0.003, 0.006, 0.015, 0.03, 0.06, 0.12, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
@@ -291,7 +292,6 @@ def bench_render(rays: int, out, repeats: int = 1) -> dict:
     compilation, the plugins' tables) and is then timed on the full render (best of ``repeats``);
     the ratio is its time over ``hair``'s (goal for nonsep: <= 1.5). fiberlab_huang2022 is timed on a
     small render (HUANG_RENDER) against ``hair`` rendered at the same size and spp."""
-    import os
 
     from ..render import scenes
 
@@ -353,58 +353,96 @@ GRID_SAMPLE = (
 GRID_TRACES_PER_MATERIAL = 5 * 11
 
 
-def bench_grid(rays: int, out, repeats: int = 1) -> dict:
-    """The suite's metrics pass (every model, all 14 mu_a, automatic sub-sampling) per trace on
-    :data:`GRID_SAMPLE`, the default image path ("bins") against the point-sampled reference
-    ("points") on the marked traces, and the extrapolation to the paper grid.
+#: suite models not timed on the point-sampled reference path (huang2022's point image takes 40 s
+#: to hours per trace, docs/huang2022.md §6; its tests check its binned image against it)
+GRID_POINTS_SKIP = ("huang2022",)
 
-    The metrics do not depend on the ray count, so each trace is simulated with 2e5 rays only. The
-    per-material azimuthal table is built first and timed apart (each worker builds it once per
-    material and reuses it for that material's 55 traces). Extrapolation: per (eta, beta) the
-    sampled trace's time x 55 traces, plus one table build per material and worker, divided by the
-    workers (the cores)."""
-    from ..analysis.metrics import model_metrics, supersample_for
+
+def _cpu_of(fn) -> tuple[float, float]:
+    """(CPU seconds of this process, wall seconds) of one call: the CPU time is what a suite worker
+    (one Dr.Jit thread) spends, and depends much less on the machine's load than the wall time."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    fn()
+    return time.process_time() - c0, time.perf_counter() - t0
+
+
+def bench_grid(rays: int, out, repeats: int = 1) -> dict:
+    """The paper grid's cost: the suite's simulations and metrics pass (every model, all 14 mu_a,
+    automatic sub-sampling) per trace on :data:`GRID_SAMPLE`, on one Dr.Jit thread as a suite worker,
+    and the extrapolation to the grid; the default image path ("bins") against the point-sampled
+    reference ("points", every model but :data:`GRID_POINTS_SKIP`) on the marked traces.
+
+    Times are CPU seconds of the process (wall seconds in brackets). The metrics do not depend on the
+    ray count, so each trace is scored on a 2e5-ray simulation; its simulation cost is measured at
+    ``rays`` (at most 2e6) and scaled to :data:`PAPER_RAYS`. The per-material azimuthal table is built first and timed
+    apart (each worker builds it once per material and reuses it for that material's 55 traces).
+    Extrapolation: per (eta, beta) the sampled trace's time x 55 traces, plus one table build per
+    material and worker, divided by the workers (the cores)."""
+    import drjit as dr
+
+    from ..analysis.metrics import MODELS, model_metrics, supersample_for
     from ..fiber import Fiber, deg
     from ..models import get
     from ..simulator import simulate
     from ..suite.runner import cpu_count
 
+    point_models = [m for m in MODELS if m not in GRID_POINTS_SKIP]
     workers = cpu_count()
-    t_bins, t_points, t_table, lines = {}, {}, {}, []
-    for eta, beta, alpha, theta_i, ref in GRID_SAMPLE:
-        fib = Fiber(eta=eta, beta=beta, alpha=deg(alpha))
-        sim = simulate(fib, theta_i, rays=200_000, seed=1, mu_a=PAPER_MU_A)
-        t0 = time.perf_counter()
-        get("deon2011", Fiber(eta=eta, beta=beta, alpha=deg(alpha), mu_a=PAPER_MU_A)).table
-        t_table[(eta, beta)] = time.perf_counter() - t0
-        # compile the kernels of this (eta, beta, alpha) on a small grid at another theta_i, as the
-        # suite's worker has done for the material's earlier traces (kernels do not depend on sizes)
-        k = supersample_for(fib, sim.sizes["theta_o"])
-        warm = simulate(fib, 0.5 * theta_i + 0.3, rays=20_000, seed=2, mu_a=PAPER_MU_A, resolution=(40, 20))
-        for path in ("bins", "points") if ref else ("bins",):
-            model_metrics(warm, supersample=k, images=path)
-        key = (eta, beta, alpha, theta_i)
-        t_bins[key] = _best_of(lambda: model_metrics(sim, images="bins"), repeats)
-        text = (f"grid  metrics η={eta:.4g} β={beta:<6g} α={alpha:+g}° θi={theta_i:<4g} (table {t_table[(eta, beta)]:5.1f} s): "
-                f"bins {t_bins[key]:6.2f} s")
-        if ref:
-            t_points[key] = _best_of(lambda: model_metrics(sim, images="points"), 1)
-            text += f"   points {t_points[key]:6.2f} s   ratio {t_points[key] / t_bins[key]:.2f}"
-        else:
-            text += "   (bins only; the extrapolation uses it)"
-        _print(out, text)
+    threads = dr.thread_count()
+    dr.set_thread_count(1)
+    sim_rays = min(int(rays), 2_000_000)
+    t_bins, t_points, t_ref_bins, t_table, t_sim, per_model = {}, {}, {}, {}, {}, {}
+    try:
+        for eta, beta, alpha, theta_i, ref in GRID_SAMPLE:
+            fib = Fiber(eta=eta, beta=beta, alpha=deg(alpha))
+            key = (eta, beta, alpha, theta_i)
+            simulate(fib, theta_i, rays=20_000, seed=3, mu_a=PAPER_MU_A)          # compile
+            cpu, _ = _cpu_of(lambda: simulate(fib, theta_i, rays=sim_rays, seed=3, mu_a=PAPER_MU_A))
+            t_sim[key] = cpu * PAPER_RAYS / sim_rays
+            sim = simulate(fib, theta_i, rays=200_000, seed=1, mu_a=PAPER_MU_A)
+            t_table[(eta, beta)] = _cpu_of(lambda: get("deon2011", Fiber(eta=eta, beta=beta, alpha=deg(alpha),
+                                                                          mu_a=PAPER_MU_A)).table)[0]
+            # compile the kernels of this (eta, beta, alpha) at another theta_i, as the suite's worker
+            # has done for the material's earlier traces (on the same grid: some kernels hold its sizes)
+            k = supersample_for(fib, sim.sizes["theta_o"])
+            warm = simulate(fib, 0.5 * theta_i + 0.3, rays=20_000, seed=2, mu_a=PAPER_MU_A)
+            model_metrics(warm, supersample=k)
+            if ref:
+                model_metrics(warm, point_models, supersample=k, images="points")
+            seconds = {}
+            cpu, wall = _cpu_of(lambda: model_metrics(sim, seconds=seconds))
+            t_bins[key] = cpu
+            for name, sec in seconds.items():
+                per_model[name] = per_model.get(name, 0.0) + sec
+            text = (f"grid  η={eta:.4g} β={beta:<6g} α={alpha:+g}° θi={theta_i:<4g} k={k}: simulation {t_sim[key]:5.2f} s, "
+                    f"metrics {cpu:6.2f} s ({wall:.1f} s wall; table {t_table[(eta, beta)]:4.1f} s)")
+            if ref:
+                t_ref_bins[key] = _cpu_of(lambda: model_metrics(sim, point_models))[0]
+                t_points[key] = _cpu_of(lambda: model_metrics(sim, point_models, images="points"))[0]
+                text += (f"   without huang2022: bins {t_ref_bins[key]:.2f} s, points {t_points[key]:.2f} s   "
+                         f"ratio {t_points[key] / t_ref_bins[key]:.2f}")
+            _print(out, text)
+    finally:
+        dr.set_thread_count(threads)
     common = list(t_points)
-    ratio = sum(t_points[k] for k in common) / sum(t_bins[k] for k in common)
-    _print(out, f"grid  metrics on the {len(common)} reference traces: bins {sum(t_bins[k] for k in common):.1f} s, "
-                f"points {sum(t_points[k] for k in common):.1f} s   ratio {ratio:.2f}")
-    per_trace = sum(t_bins.values()) / len(t_bins)
+    ratio = sum(t_points.values()) / sum(t_ref_bins.values())
+    _print(out, f"grid  metrics on the {len(common)} reference traces ({len(point_models)} models): bins "
+                f"{sum(t_ref_bins.values()):.1f} s, points {sum(t_points.values()):.1f} s   ratio {ratio:.2f}")
+    total = sum(per_model.values())
+    _print(out, "grid  where the metrics' time goes (wall, summed over the sample): "
+                + ", ".join(f"{m} {100 * s / total:.0f} %" for m, s in sorted(per_model.items(), key=lambda x: -x[1]))
+                + f"; the rest (error measures) {100 * max(0.0, 1 - total / sum(t_bins.values())):.0f} % of the CPU")
     tables = sum(t_table.values())
-    grid_s = (GRID_TRACES_PER_MATERIAL * sum(t_bins.values()) + workers * tables) / workers
-    _print(out, f"grid  paper grid metrics estimate ({PAPER_GRID_TRACES} traces, 14 μa, automatic k, {workers} workers): "
-                f"{grid_s / 60:.1f} min (mean {per_trace:.2f} s per trace per core + tables {tables:.0f} s per worker); "
-                f"points path ≈ {grid_s * ratio / 60:.0f} min   ratio {ratio:.2f}")
-    return {"bins_seconds": t_bins, "points_seconds": t_points, "table_seconds": t_table,
-            "grid_metrics_minutes": grid_s / 60, "ratio": ratio, "workers": workers}
+    metrics_s = (GRID_TRACES_PER_MATERIAL * sum(t_bins.values()) + workers * tables) / workers
+    sims_s = GRID_TRACES_PER_MATERIAL * sum(t_sim.values()) / workers
+    load = os.getloadavg()
+    _print(out, f"grid  paper grid estimate ({PAPER_GRID_TRACES} traces, 14 μa, {PAPER_RAYS:.0e} rays, automatic k, "
+                f"{workers} workers, load {load[0]:.1f}): simulations {sims_s / 60:.1f} min + metrics "
+                f"{metrics_s / 60:.1f} min = {(sims_s + metrics_s) / 60:.1f} min   (goal 60 min: ratio "
+                f"{60 * 60 / (sims_s + metrics_s):.2f})")
+    return {"metrics_seconds": t_bins, "points_seconds": t_points, "table_seconds": t_table,
+            "simulation_seconds": t_sim, "model_seconds": per_model, "grid_metrics_minutes": metrics_s / 60,
+            "grid_simulation_minutes": sims_s / 60, "ratio": ratio, "workers": workers}
 
 
 BENCHES = {"simulate": bench_simulate, "eval": bench_eval, "sample": bench_sample, "render": bench_render,
