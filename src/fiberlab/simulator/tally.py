@@ -26,7 +26,7 @@ import drjit as dr
 import numpy as np
 
 from ..special import TINY_LOG_ARGUMENT
-from .tracer import LOSS_CAUSES, Layout
+from .tracer import LOSS_CAUSES, Layout, tally_group
 
 _LOG_TARGET = 62 * math.log(2.0)  # batch sums stay below 2^62 < 2^64
 #: largest exponent of a float32 per-group scale exp(A_g) (float32 overflows at e^88.72)
@@ -105,10 +105,7 @@ class Tally:
         self.rays = 0
 
     def _group(self, slot):
-        UInt32 = dr.uint32_array_t(type(slot))
-        per_lobe = self.lay.n_theta * self.lay.n_phi
-        nb = self.lay.n_bins
-        return dr.select(slot < nb, slot // per_lobe, UInt32(self.lay.n_lobes) + (slot - nb))
+        return tally_group(self.lay, slot)
 
     def add(self, paths, zero_absorption: bool = False) -> None:
         """Accumulate one batch of traced paths (tracer.trace_batch). ``zero_absorption`` tallies
@@ -121,9 +118,11 @@ class Tally:
         n_mu = len(self.mu)
         group = self._group(slot)
         # per-group bounds of a contribution, max w and min L, in one packet reduction of (w, -L)
-        # (a third of the cost of two separate ones)
-        bounds = dr.full(F, -1e30, 2 * G)
-        dr.scatter_reduce(dr.ReduceOp.Max, bounds, mod.ArrayXf([w, -L]), group, mode=dr.ReduceMode.Expand)
+        # (a third of the cost of two separate ones); the tracer reduces them as the paths end
+        bounds = paths.bounds
+        if bounds is None or zero_absorption:
+            bounds = dr.full(F, -1e30, 2 * G)
+            dr.scatter_reduce(dr.ReduceOp.Max, bounds, mod.ArrayXf([w, -L]), group, mode=dr.ReduceMode.Expand)
         dr.eval(bounds)
         b = np.asarray(bounds, dtype=np.float64).reshape(G, 2)
         wmax_h, lmin_h = b[:, 0], -b[:, 1]
@@ -167,14 +166,16 @@ class Tally:
             mu = np.asarray(self.mu[start:k_end])
             log_scale = log_S[:, None] + mu[None, :] * B64[:, None]                  # (G, k)
             log_scale_sq = 2.0 * log_scale + np.log(sq_factor.astype(np.float64))[:, None]
-            # integer sums to float64 on the Dr.Jit side: every slot of a group shares its scale
+            # integer sums to float64 on the Dr.Jit side: every slot of a group shares its scale.
+            # Each total receives exactly one addition per packet, so it is a plain elementwise add
+            # (no atomics); a μ outside this packet adds 0 to a total >= 0, which leaves it unchanged.
             inv = mod.Float64(np.exp(-log_scale).ravel())
-            idx = dr.arange(UInt32, self.lay.n_slots * nk)
-            s = idx // nk
-            kk = idx - s * nk
-            ints = mod.Float64(dr.gather(U64, tgt, s * width + kk))
-            dr.scatter_reduce(dr.ReduceOp.Add, self._acc, ints * dr.gather(mod.Float64, inv, self._group(s) * nk + kk),
-                              s * n_mu + start + kk)
+            idx = dr.arange(UInt32, self.lay.n_slots * n_mu)
+            s = idx // n_mu
+            kk = idx - s * n_mu - start
+            mine = (kk >= 0) & (kk < nk) if n_mu > nk else True      # kk is unsigned: k < start wraps
+            ints = mod.Float64(dr.gather(U64, tgt, s * width + kk, mine))
+            self._acc = self._acc + ints * dr.gather(mod.Float64, inv, self._group(s) * nk + kk, mine)
             ints_sq = np.asarray(tsq, dtype=np.uint64).reshape(G, width)[:, :nk]
             self.squares[:, start:k_end] += ints_sq.astype(np.float64) * np.exp(-log_scale_sq)
         dr.eval(self._acc)
@@ -196,16 +197,20 @@ class Tally:
         lay, mod = self.lay, self.mod
         n_mu, per = len(self.mu), lay.n_theta * lay.n_phi
         UInt32, F64 = mod.UInt32, mod.Float64
-        o = dr.arange(UInt32, lay.n_lobes * n_mu * per)
-        lobe_mu = o // per
-        b = o - lobe_mu * per
-        lobe = lobe_mu // n_mu
-        k = lobe_mu - lobe * n_mu
-        h = dr.gather(F64, self._acc, (lobe * per + b) * n_mu + k) / dr.opaque(F64, float(max(self.rays, 1)))
+        # read the totals in their order and write each value once to its place in the result
+        # (sequential reads, n_mu write streams; cheaper than gathering with stride n_mu)
+        i = dr.arange(UInt32, lay.n_bins * n_mu)
+        s = i // n_mu
+        k = i - s * n_mu
+        lobe = s // per
+        b = s - lobe * per
+        h = dr.gather(F64, self._acc, i) / dr.opaque(F64, float(max(self.rays, 1)))
         if solid_angle is not None:
             sa = F64(np.ascontiguousarray(solid_angle, dtype=np.float64))
             h = h / dr.gather(F64, sa, b // lay.n_phi)
-        return np.asarray(h, dtype=np.float64).reshape(lay.n_lobes, n_mu, lay.n_theta, lay.n_phi)
+        out = dr.empty(F64, lay.n_bins * n_mu)
+        dr.scatter(out, h, (lobe * n_mu + k) * per + b)
+        return np.asarray(out, dtype=np.float64).reshape(lay.n_lobes, n_mu, lay.n_theta, lay.n_phi)
 
     def group_energy(self) -> np.ndarray:
         """(group, mu) fraction of incident power per lobe and loss cause."""

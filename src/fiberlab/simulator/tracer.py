@@ -42,9 +42,10 @@ from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR
 
 FIRST_PASS = 2           # interactions in pass 1: R and TT finish
-UNROLL_FIRST = True
-EARLY_PASSES = ()        # interactions of the passes after the first
-LATER_PASS = 8           # interactions per later pass
+UNROLL_FIRST = True      # pass 1 as straight-line code (same results; see _interact_unrolled)
+SECOND_PASS = 1          # pass 2: most paths that enter it leave at its first interaction (TRT)
+LATER_PASS = 4           # interactions per later pass
+TAIL_PATHS = 4096        # fewer paths alive than this: one last pass runs them to the end
 MAX_INTERACTIONS = 4096  # hard cap; what survives it is tallied as truncation loss
 #: floor on the squared cross-section component of an internal direction (a chord along the
 #: axis would be infinitely long): the next-interface distance stays finite
@@ -254,10 +255,12 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
     active = dr.full(mod.Bool, True, count)
 
     # every ray is written exactly once (in the pass where it ends, or at the cap): no initialisation
-    out = Paths(dr.empty(UInt32, count), dr.empty(Float, count), dr.empty(Float, count))
+    n_groups = lay.n_lobes + len(LOSS_CAUSES)
+    bounds = dr.full(Float, -1e30, 2 * n_groups)
+    out = Paths(dr.empty(UInt32, count), dr.empty(Float, count), dr.empty(Float, count), bounds)
     ray = idx
-    schedule = pass_lengths()
-    max_iter = next(schedule)
+    max_iter = pass_length(0, count, 0)
+    n_pass = 0
     done = 0
     while True:
         n = dr.width(ray)
@@ -271,6 +274,10 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
         slot = tally_slot(mod, lay, outcome, dx, dy, dz)
         for dst, src in zip(out, (slot, w, L)):
             dr.scatter(dst, src, ray, finished)
+        # the tally's per-group bounds (max w, max -L) of the paths that end here; a maximum does
+        # not depend on the order of the updates, and per-thread copies (Expand) need no atomics
+        dr.scatter_reduce(dr.ReduceOp.Max, bounds, mod.ArrayXf([w, -L]), tally_group(lay, slot), finished,
+                          mode=dr.ReduceMode.Expand)
         if truncate:
             dr.eval(*out)
             break
@@ -296,30 +303,45 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
         rng.state, rng.inc = (dr.gather(UInt64, v, first) for v in dst_u[2:])
         outcome = dr.full(UInt32, code_trunc, n_alive)
         active = dr.full(mod.Bool, True, n_alive)
-        max_iter = min(next(schedule), MAX_INTERACTIONS - done)
+        n_pass += 1
+        max_iter = pass_length(n_pass, n_alive, done)
     return out
 
 
-def pass_lengths():
-    """Interactions per pass: FIRST_PASS, then the entries of EARLY_PASSES, then LATER_PASS."""
-    yield FIRST_PASS
-    yield from EARLY_PASSES
-    while True:
-        yield LATER_PASS
+def pass_length(n_pass: int, n_alive: int, done: int) -> int:
+    """Interactions in pass ``n_pass`` (0 first) for ``n_alive`` paths that have had ``done``.
+
+    A pass costs every path in it the pass's length (a SIMD group runs while one of its paths is
+    alive) plus one compaction; the schedule follows how the paths end (paper's 14-μa benchmark,
+    2^23 paths: 8.8 % are alive after pass 1, 43 % of those after one more interaction, then
+    ~10 % end per interaction). The pass lengths do not change any path's result, only the work.
+    """
+    if n_pass == 0:
+        length = FIRST_PASS
+    elif n_pass == 1:
+        length = SECOND_PASS
+    elif n_alive < TAIL_PATHS:
+        length = MAX_INTERACTIONS
+    else:
+        length = LATER_PASS
+    return min(length, MAX_INTERACTIONS - done)
 
 
 class Paths(tuple):
     """Per-path results of a batch in ray order: the tally slot (histogram bin, or loss slot),
-    the weight w and the internal length L."""
+    the weight w and the internal length L; optionally the per-group ``bounds`` of the batch
+    (group-major pairs (max w, max -L) over the group's paths, -1e30 for an empty group, groups
+    as :func:`tally_group`), which the tally otherwise reduces itself."""
 
     __slots__ = ()
 
-    def __new__(cls, slot, w, L):
-        return super().__new__(cls, (slot, w, L))
+    def __new__(cls, slot, w, L, bounds=None):
+        return super().__new__(cls, (slot, w, L) if bounds is None else (slot, w, L, bounds))
 
     slot = property(lambda s: s[0])
     w = property(lambda s: s[1])
     L = property(lambda s: s[2])
+    bounds = property(lambda s: s[3] if len(s) > 3 else None)
 
 
 def tally_slot(mod, lay: Layout, outcome, dx, dy, dz):
@@ -332,3 +354,11 @@ def tally_slot(mod, lay: Layout, outcome, dx, dy, dz):
     escaped = outcome < lay.n_lobes
     return dr.select(escaped, (outcome * lay.n_theta + i_t) * lay.n_phi + i_p,
                      UInt32(lay.n_bins) + (outcome - lay.n_lobes))
+
+
+def tally_group(lay: Layout, slot):
+    """The tally group of a slot: its lobe for a histogram bin, n_lobes + cause for a loss slot."""
+    UInt32 = dr.uint32_array_t(type(slot))
+    per_lobe = lay.n_theta * lay.n_phi
+    nb = lay.n_bins
+    return dr.select(slot < nb, slot // per_lobe, UInt32(lay.n_lobes) + (slot - nb))
