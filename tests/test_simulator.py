@@ -361,3 +361,79 @@ def test_dataset_layout_matches_design():
     g = fl.grid.LatLong(400, 100)
     integral = (sim["S"].values * g.solid_angle[None, None, :, None]).sum(axis=(2, 3))
     np.testing.assert_allclose(integral, sim["energy"].values, rtol=1e-9, atol=1e-15)
+
+
+def _trace_np(rays, seed, theta_i, beta, alpha, microfacets="beckmann"):
+    """One traced batch as numpy arrays (slot, w, L) and the tracer's per-group bounds."""
+    from fiberlab import backend
+    from fiberlab.grid import LOBES
+    from fiberlab.simulator import tracer
+
+    lay = tracer.Layout(len(LOBES), 20, 40)
+    paths = tracer.trace_batch(backend.arrays("llvm"), 0, rays, seed, theta_i, ETA, beta, alpha, lay,
+                               microfacets=microfacets)
+    return [np.asarray(v) for v in paths]
+
+
+@pytest.mark.parametrize("microfacets", ["beckmann", "ggx"])
+def test_pass_lengths_and_unrolling_do_not_change_any_path(monkeypatch, microfacets):
+    """A path's result depends only on its ray number and the seed: tracing with other pass lengths,
+    with the first pass as a loop instead of straight-line code and without the final tail pass
+    gives every path the same slot, weight and length bit for bit (and the same bounds)."""
+    from fiberlab.simulator import tracer
+
+    args = (1 << 16, 777, 0.4, 0.25, fl.deg(-3), microfacets)
+    ref = _trace_np(*args)
+    monkeypatch.setattr(tracer, "UNROLL_FIRST", False)
+    monkeypatch.setattr(tracer, "SECOND_PASS", 8)
+    monkeypatch.setattr(tracer, "LATER_PASS", 3)
+    monkeypatch.setattr(tracer, "TAIL_PATHS", 0)
+    other = _trace_np(*args)
+    for a, b in zip(ref, other):
+        assert np.array_equal(a.view(np.uint32), b.view(np.uint32))
+    # negative control: another seed changes the paths
+    assert not np.array_equal(ref[1], _trace_np(1 << 16, 778, *args[2:])[1])
+
+
+@pytest.mark.parametrize("cap", [5, 12])
+def test_truncation_happens_at_exactly_max_interactions(monkeypatch, cap):
+    """The truncation loss at a cap of n interactions is the weight of the paths still alive after n,
+    whatever the pass lengths: pass lengths 4 and 1 (one compaction per interaction) give the same
+    loss bit for bit, and a larger cap leaves less truncation loss."""
+    from fiberlab.simulator import tracer
+
+    fib = fl.Fiber(eta=ETA, beta=0.2, alpha=fl.deg(3), mu_a=(0.0,))
+    monkeypatch.setattr(tracer, "MAX_INTERACTIONS", cap)
+    a = fl.simulate(fib, 0.7, rays=1 << 16, seed=9)
+    monkeypatch.setattr(tracer, "LATER_PASS", 1)
+    b = fl.simulate(fib, 0.7, rays=1 << 16, seed=9)
+    trunc = a.loss_cause.sel(cause="truncation").item()
+    assert trunc > 0 and trunc == b.loss_cause.sel(cause="truncation").item()
+    assert np.array_equal(a.S.values, b.S.values)
+    monkeypatch.setattr(tracer, "MAX_INTERACTIONS", cap + 1)
+    assert fl.simulate(fib, 0.7, rays=1 << 16, seed=9).loss_cause.sel(cause="truncation").item() < trunc
+
+
+def test_tracer_bounds_equal_the_tally_own_reduction():
+    """The per-group bounds (max w, max -L) the tracer reduces as paths end are those the tally
+    reduces from the finished paths, so the tally's integer sums are identical either way."""
+    from fiberlab import backend
+    from fiberlab.grid import LOBES
+    from fiberlab.simulator import tracer
+    from fiberlab.simulator.tally import Tally
+
+    mod = backend.arrays("llvm")
+    lay = tracer.Layout(len(LOBES), 20, 40)
+    mus = (0.0, 0.25, 0.5, 1.0, 16.0)
+    paths = tracer.trace_batch(mod, 0, 1 << 16, 4321, 0.9, ETA, 0.15, fl.deg(2), lay)
+    assert paths.bounds is not None
+    with_bounds, without = Tally(mod, lay, mus), Tally(mod, lay, mus)
+    with_bounds.add(paths)
+    without.add(tracer.Paths(paths.slot, paths.w, paths.L))
+    assert np.array_equal(with_bounds.sums, without.sums)
+    assert np.array_equal(with_bounds.squares, without.squares)
+    b = np.asarray(paths.bounds).reshape(-1, 2)
+    slot, w = np.asarray(paths.slot), np.asarray(paths.w)
+    group = np.where(slot < lay.n_bins, slot // (lay.n_theta * lay.n_phi), lay.n_lobes + slot - lay.n_bins)
+    for g in range(b.shape[0]):
+        assert b[g, 0] == (w[group == g].max() if (group == g).any() else -1e30)

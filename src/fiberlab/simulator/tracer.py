@@ -36,6 +36,7 @@ import math
 from dataclasses import dataclass
 
 import drjit as dr
+import numpy as np
 
 from ..microfacets import sample_slope, smith_g1
 from ..optics import fresnel_dielectric
@@ -83,6 +84,17 @@ class _Params:
         self.beta = dr.opaque(F, float(beta))
         self.sin_a = dr.opaque(F, float(math.sin(alpha)))
         self.cos_a = dr.opaque(F, float(math.cos(alpha)))
+        # per-side uniforms of the interaction, rounded in float32 exactly as the per-path
+        # expressions they replace would be (IEEE float32 operations, so the paths do not change):
+        # the ratio eta_i / eta_o (inside: eta, outside: 1 / eta), its square and its reciprocal
+        e = np.float32(eta)
+        inv_e = np.float32(1.0) / e
+        self.inv_eta = dr.opaque(F, float(inv_e))
+        self.eta2 = dr.opaque(F, float(e * e))
+        self.inv_eta2 = dr.opaque(F, float(inv_e * inv_e))
+        self.inv_inv_eta = dr.opaque(F, float(np.float32(1.0) / inv_e))
+        s, c = np.float32(math.sin(alpha)), np.float32(math.cos(alpha))
+        self.neg_sin_a, self.neg_cos_a = dr.opaque(F, float(-s)), dr.opaque(F, float(-c))
 
 
 def _dot(ax, ay, az, bx, by, bz):
@@ -137,17 +149,20 @@ def _interact(mod, prm: _Params, lay: Layout, microfacets: str, analog_mu,
 
     inside = seg > 0
     # macro normal n = (0, py, pz); shading normal tilted toward +x, oriented to the incident side
-    sgn = dr.select(inside, -1.0, 1.0)
-    nsx = sgn * sin_a
-    nsy = sgn * cos_a * py
-    nsz = sgn * cos_a * pz
+    # (sgn = -1 inside, +1 outside; sgn * cos_a etc. are selected from the signed uniforms)
+    sgn_cos_a = dr.select(inside, prm.neg_cos_a, cos_a)
+    sgn_sin_a = dr.select(inside, prm.neg_sin_a, sin_a)
+    nsx = sgn_sin_a
+    nsy = sgn_cos_a * py
+    nsz = sgn_cos_a * pz
     ix, iy, iz = -dx, -dy, -dz                         # toward where the ray came from
     cos_in = _dot(ix, iy, iz, nsx, nsy, nsz)
     backfacing = cos_in <= 0.0
 
     # microfacet normal around n_s: m ∝ n_s + s_x t1 + s_y t2
     sx, sy = sample_slope(u1, u2, beta, microfacets)
-    t1x, t1y, t1z = sgn * cos_a, -sgn * sin_a * py, -sgn * sin_a * pz   # along the axis
+    neg_sgn_sin_a = dr.select(inside, sin_a, prm.neg_sin_a)
+    t1x, t1y, t1z = sgn_cos_a, neg_sgn_sin_a * py, neg_sgn_sin_a * pz   # along the axis
     t2x, t2y, t2z = Float(0.0), -pz, py                                            # around the fiber
     mx = nsx + sx * t1x + sy * t2x
     my = nsy + sx * t1y + sy * t2y
@@ -156,13 +171,13 @@ def _interact(mod, prm: _Params, lay: Layout, microfacets: str, analog_mu,
     mx, my, mz = mx * inv, my * inv, mz * inv
     cos_m = _dot(mx, my, mz, nsx, nsy, nsz)
     c = _dot(ix, iy, iz, mx, my, mz)
-    eta_io = dr.select(inside, eta, 1.0 / eta)  # eta_i / eta_o
-    fr = fresnel_dielectric(c, 1.0 / eta_io)
+    eta_io = dr.select(inside, eta, prm.inv_eta)  # eta_i / eta_o
+    fr = fresnel_dielectric(c, dr.select(inside, prm.inv_eta, prm.inv_inv_eta))   # 1 / eta_io
     reflect = u3 < fr
 
     # scattered direction (Walter eqs. 39-40 with the errata of docs/theory.md §4.3)
     ox_r, oy_r, oz_r = 2.0 * c * mx - ix, 2.0 * c * my - iy, 2.0 * c * mz - iz
-    k = eta_io * c - dr.sqrt(dr.maximum(1.0 + eta_io * eta_io * (c * c - 1.0), 0.0))
+    k = eta_io * c - dr.sqrt(dr.maximum(1.0 + dr.select(inside, prm.eta2, prm.inv_eta2) * (c * c - 1.0), 0.0))
     ox_t, oy_t, oz_t = k * mx - eta_io * ix, k * my - eta_io * iy, k * mz - eta_io * iz
     ox = dr.select(reflect, ox_r, ox_t)
     oy = dr.select(reflect, oy_r, oy_t)
