@@ -47,6 +47,7 @@ UNROLL_FIRST = True      # pass 1 as straight-line code (same results; see _inte
 SECOND_PASS = 1          # pass 2: most paths that enter it leave at its first interaction (TRT)
 LATER_PASS = 4           # interactions per later pass
 TAIL_PATHS = 4096        # fewer paths alive than this: one last pass runs them to the end
+BOUNDS_IN_TRACER = True  # reduce the tally's per-group bounds in the pass kernels (Paths.bounds)
 MAX_INTERACTIONS = 4096  # hard cap; what survives it is tallied as truncation loss
 #: floor on the squared cross-section component of an internal direction (a chord along the
 #: axis would be infinitely long): the next-interface distance stays finite
@@ -271,7 +272,7 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
 
     # every ray is written exactly once (in the pass where it ends, or at the cap): no initialisation
     n_groups = lay.n_lobes + len(LOSS_CAUSES)
-    bounds = dr.full(Float, -1e30, 2 * n_groups)
+    bounds = dr.full(Float, -1e30, 2 * n_groups) if BOUNDS_IN_TRACER else None
     out = Paths(dr.empty(UInt32, count), dr.empty(Float, count), dr.empty(Float, count), bounds)
     ray = idx
     max_iter = pass_length(0, count, 0)
@@ -291,8 +292,9 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
             dr.scatter(dst, src, ray, finished)
         # the tally's per-group bounds (max w, max -L) of the paths that end here; a maximum does
         # not depend on the order of the updates, and per-thread copies (Expand) need no atomics
-        dr.scatter_reduce(dr.ReduceOp.Max, bounds, mod.ArrayXf([w, -L]), tally_group(lay, slot), finished,
-                          mode=dr.ReduceMode.Expand)
+        if bounds is not None:
+            dr.scatter_reduce(dr.ReduceOp.Max, bounds, mod.ArrayXf([w, -L]), tally_group(lay, slot), finished,
+                              mode=dr.ReduceMode.Expand)
         if truncate:
             dr.eval(*out)
             break

@@ -21,6 +21,25 @@ def _best_of(fn, repeats: int) -> float:
     return best
 
 
+def _cpu_seconds() -> float:
+    """CPU time of this process, all threads (user + system)."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _best_of_with_cpu(fn, repeats: int) -> tuple[float, float]:
+    """(best wall time, best CPU time) over ``repeats`` calls: CPU time, summed over all threads,
+    moves less than wall time when other jobs share the cores."""
+    wall = cpu = float("inf")
+    for _ in range(repeats):
+        c0, t0 = _cpu_seconds(), time.perf_counter()
+        fn()
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, _cpu_seconds() - c0)
+    return wall, cpu
+
+
 def bench_simulate(rays: int, out, repeats: int = 3) -> dict:
     """fiberlab.simulate vs the same physics traced by Mitsuba 3 (cylinder + roughdielectric)."""
     from ..fiber import Fiber, deg
@@ -29,10 +48,11 @@ def bench_simulate(rays: int, out, repeats: int = 3) -> dict:
 
     fib = Fiber(eta=1.55, beta=0.1, alpha=deg(-2), mu_a=PAPER_MU_A)
     simulate(fib, 0.5, rays=min(rays, 1 << 20), seed=1)                       # compile + warm up
-    t_fl = _best_of(lambda: simulate(fib, 0.5, rays=rays, seed=2), repeats)
+    t_fl, c_fl = _best_of_with_cpu(lambda: simulate(fib, 0.5, rays=rays, seed=2), repeats)
     # Mitsuba's roughdielectric has no scale tilt: the peer runs alpha = 0 (same cost per bounce)
     trace_with_mitsuba(0.5, 1.55, 0.1, rays=min(rays, 1 << 20), mu_a=PAPER_MU_A, seed=1, max_depth=1024)
-    t_mi = _best_of(lambda: trace_with_mitsuba(0.5, 1.55, 0.1, rays=rays, mu_a=PAPER_MU_A, seed=2, max_depth=1024), repeats)
+    t_mi, c_mi = _best_of_with_cpu(
+        lambda: trace_with_mitsuba(0.5, 1.55, 0.1, rays=rays, mu_a=PAPER_MU_A, seed=2, max_depth=1024), repeats)
     r_fl, r_mi = rays / t_fl, rays / t_mi
     prof = profile_simulate(fib, 0.5, min(rays, 1 << 23))
     _print(out, "simulate  where the time goes, one batch of {rays} paths (kernel times; host = wall - kernels): "
@@ -40,11 +60,14 @@ def bench_simulate(rays: int, out, repeats: int = 3) -> dict:
                 "(kernels {tally_kernels:.0f}), results {results:.0f} ms".format(**prof))
     _print(out, f"simulate  fiberlab (θi=0.5, β=0.1, α=-2°, 14 μa): {r_fl / 1e6:7.2f} M paths/s   "
               f"mitsuba cylinder+roughdielectric: {r_mi / 1e6:7.2f} M paths/s   ratio {r_fl / r_mi:.2f}")
+    _print(out, f"simulate  CPU seconds per {rays} paths (all threads, best of {repeats}): fiberlab {c_fl:.3f} s   "
+              f"mitsuba {c_mi:.3f} s   ratio {c_mi / max(c_fl, 1e-9):.2f}")
     grid_s = PAPER_GRID_TRACES * PAPER_RAYS / r_fl
     _print(out, f"simulate  paper grid estimate ({PAPER_GRID_TRACES} traces x 1e7 rays, 14 μa each): "
               f"{grid_s / 60:.1f} min fiberlab vs {PAPER_GRID_TRACES * PAPER_RAYS / r_mi / 60:.1f} min mitsuba   "
               f"ratio {r_fl / r_mi:.2f}")
-    return {"fiberlab_paths_per_s": r_fl, "mitsuba_paths_per_s": r_mi, "paper_grid_minutes": grid_s / 60}
+    return {"fiberlab_paths_per_s": r_fl, "mitsuba_paths_per_s": r_mi, "paper_grid_minutes": grid_s / 60,
+            "fiberlab_cpu_s": c_fl, "mitsuba_cpu_s": c_mi}
 
 
 def profile_simulate(fib, theta_i: float, rays: int, seed: int = 3) -> dict:
