@@ -376,15 +376,14 @@ def _trace_np(rays, seed, theta_i, beta, alpha, microfacets="beckmann"):
 
 
 @pytest.mark.parametrize("microfacets", ["beckmann", "ggx"])
-def test_pass_lengths_and_unrolling_do_not_change_any_path(monkeypatch, microfacets):
-    """A path's result depends only on its ray number and the seed: tracing with other pass lengths,
-    with the first pass as a loop instead of straight-line code and without the final tail pass
-    gives every path the same slot, weight and length bit for bit (and the same bounds)."""
+def test_pass_lengths_do_not_change_any_path(monkeypatch, microfacets):
+    """A path's result depends only on its ray number and the seed: tracing with other pass lengths
+    and without the final tail pass gives every path the same slot, weight and length bit for bit
+    (and the same bounds)."""
     from fiberlab.simulator import tracer
 
     args = (1 << 16, 777, 0.4, 0.25, fl.deg(-3), microfacets)
     ref = _trace_np(*args)
-    monkeypatch.setattr(tracer, "UNROLL_FIRST", False)
     monkeypatch.setattr(tracer, "SECOND_PASS", 8)
     monkeypatch.setattr(tracer, "LATER_PASS", 3)
     monkeypatch.setattr(tracer, "TAIL_PATHS", 0)

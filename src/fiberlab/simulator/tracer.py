@@ -43,7 +43,6 @@ from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR
 
 FIRST_PASS = 2           # interactions in pass 1: R and TT finish
-UNROLL_FIRST = True      # pass 1 as straight-line code (same results; see _interact_unrolled)
 SECOND_PASS = 1          # pass 2: most paths that enter it leave at its first interaction (TRT)
 LATER_PASS = 4           # interactions per later pass
 TAIL_PATHS = 4096        # fewer paths alive than this: one last pass runs them to the end
@@ -105,138 +104,116 @@ def _dot(ax, ay, az, bx, by, bz):
 @dr.syntax
 def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: int, analog_mu,
                    py, pz, dx, dy, dz, w, L, seg, rng, outcome, active):
-    """Advance each active path by up to ``max_iter`` interface interactions (a symbolic loop
-    over :func:`_interact`).
+    """Advance each active path by up to ``max_iter`` interface interactions.
 
     State: position (py, pz) on the unit circle, propagation direction d, weight w, internal
     length L, internal segment count seg, RNG. A path that escapes or is
     lost records its ``outcome`` (lobe index, or n_lobes + loss cause) and becomes inactive.
     """
-    def step(*state):       # the loop body reads only the path state (not the parameters' objects)
-        return _interact(mod, prm, lay, microfacets, analog_mu, *state)
-
-    it = mod.UInt32(0)
-    while active & (it < max_iter):
-        py, pz, dx, dy, dz, w, L, seg, rng, outcome, active = step(py, pz, dx, dy, dz, w, L, seg, rng, outcome, active)
-        it += 1
-    return py, pz, dx, dy, dz, w, L, seg, rng, outcome, active
-
-
-def _interact_unrolled(mod, prm: _Params, lay: Layout, microfacets: str, count: int, analog_mu,
-                       py, pz, dx, dy, dz, w, L, seg, rng, outcome, active):
-    """The same ``count`` interactions as :func:`_interact_loop`, as straight-line code: for the
-    first pass, where every path is alive at the first interaction and outside the fiber, the
-    kernel has no loop and the compiler sees the known state (seg = 0, all active) of the first
-    interaction. A path's operations and random numbers are those of the loop, so its result is
-    the same bit for bit."""
-    for _ in range(count):
-        py, pz, dx, dy, dz, w, L, seg, rng, outcome, active = _interact(
-            mod, prm, lay, microfacets, analog_mu, py, pz, dx, dy, dz, w, L, seg, rng, outcome, active)
-    return py, pz, dx, dy, dz, w, L, seg, rng, outcome, active
-
-
-def _interact(mod, prm: _Params, lay: Layout, microfacets: str, analog_mu,
-              py, pz, dx, dy, dz, w, L, seg, rng, outcome, active):
-    """One interface interaction of every active path (a path that is not active keeps its state)."""
-    Float = mod.Float
+    Float, UInt32 = mod.Float, mod.UInt32
+    it = UInt32(0)
     last_lobe = lay.n_lobes - 1
     code_shadow = lay.n_lobes + LOSS_CAUSES.index("shadowing")
     code_back = lay.n_lobes + LOSS_CAUSES.index("backfacing")
     sin_a, cos_a, eta, beta = prm.sin_a, prm.cos_a, prm.eta, prm.beta
-    u1 = rng.next_float32()
-    u2 = rng.next_float32()
-    u3 = rng.next_float32()
-    u4 = rng.next_float32()
+    neg_sin_a, neg_cos_a = prm.neg_sin_a, prm.neg_cos_a
+    inv_eta, inv_inv_eta, eta2, inv_eta2 = prm.inv_eta, prm.inv_inv_eta, prm.eta2, prm.inv_eta2
+    while active & (it < max_iter):
+        u1 = rng.next_float32()
+        u2 = rng.next_float32()
+        u3 = rng.next_float32()
+        u4 = rng.next_float32()
 
-    inside = seg > 0
-    # macro normal n = (0, py, pz); shading normal tilted toward +x, oriented to the incident side
-    # (sgn = -1 inside, +1 outside; sgn * cos_a etc. are selected from the signed uniforms)
-    sgn_cos_a = dr.select(inside, prm.neg_cos_a, cos_a)
-    sgn_sin_a = dr.select(inside, prm.neg_sin_a, sin_a)
-    nsx = sgn_sin_a
-    nsy = sgn_cos_a * py
-    nsz = sgn_cos_a * pz
-    ix, iy, iz = -dx, -dy, -dz                         # toward where the ray came from
-    cos_in = _dot(ix, iy, iz, nsx, nsy, nsz)
-    backfacing = cos_in <= 0.0
+        inside = seg > 0
+        # macro normal n = (0, py, pz); shading normal tilted toward +x, oriented to the incident side
+        # (sgn = -1 inside, +1 outside; sgn * cos_a etc. are selected from the signed uniforms)
+        sgn_cos_a = dr.select(inside, neg_cos_a, cos_a)
+        sgn_sin_a = dr.select(inside, neg_sin_a, sin_a)
+        nsx = sgn_sin_a
+        nsy = sgn_cos_a * py
+        nsz = sgn_cos_a * pz
+        ix, iy, iz = -dx, -dy, -dz                         # toward where the ray came from
+        cos_in = _dot(ix, iy, iz, nsx, nsy, nsz)
+        backfacing = cos_in <= 0.0
 
-    # microfacet normal around n_s: m ∝ n_s + s_x t1 + s_y t2
-    sx, sy = sample_slope(u1, u2, beta, microfacets)
-    neg_sgn_sin_a = dr.select(inside, sin_a, prm.neg_sin_a)
-    t1x, t1y, t1z = sgn_cos_a, neg_sgn_sin_a * py, neg_sgn_sin_a * pz   # along the axis
-    t2x, t2y, t2z = Float(0.0), -pz, py                                            # around the fiber
-    mx = nsx + sx * t1x + sy * t2x
-    my = nsy + sx * t1y + sy * t2y
-    mz = nsz + sx * t1z + sy * t2z
-    inv = dr.rsqrt(mx * mx + my * my + mz * mz)
-    mx, my, mz = mx * inv, my * inv, mz * inv
-    cos_m = _dot(mx, my, mz, nsx, nsy, nsz)
-    c = _dot(ix, iy, iz, mx, my, mz)
-    eta_io = dr.select(inside, eta, prm.inv_eta)  # eta_i / eta_o
-    fr = fresnel_dielectric(c, dr.select(inside, prm.inv_eta, prm.inv_inv_eta))   # 1 / eta_io
-    reflect = u3 < fr
+        # microfacet normal around n_s: m ∝ n_s + s_x t1 + s_y t2
+        sx, sy = sample_slope(u1, u2, beta, microfacets)
+        neg_sgn_sin_a = dr.select(inside, sin_a, neg_sin_a)
+        t1x, t1y, t1z = sgn_cos_a, neg_sgn_sin_a * py, neg_sgn_sin_a * pz   # along the axis
+        t2x, t2y, t2z = Float(0.0), -pz, py                                            # around the fiber
+        mx = nsx + sx * t1x + sy * t2x
+        my = nsy + sx * t1y + sy * t2y
+        mz = nsz + sx * t1z + sy * t2z
+        inv = dr.rsqrt(mx * mx + my * my + mz * mz)
+        mx, my, mz = mx * inv, my * inv, mz * inv
+        cos_m = _dot(mx, my, mz, nsx, nsy, nsz)
+        c = _dot(ix, iy, iz, mx, my, mz)
+        eta_io = dr.select(inside, eta, inv_eta)  # eta_i / eta_o
+        fr = fresnel_dielectric(c, dr.select(inside, inv_eta, inv_inv_eta))   # 1 / eta_io
+        reflect = u3 < fr
 
-    # scattered direction (Walter eqs. 39-40 with the errata of docs/theory.md §4.3)
-    ox_r, oy_r, oz_r = 2.0 * c * mx - ix, 2.0 * c * my - iy, 2.0 * c * mz - iz
-    k = eta_io * c - dr.sqrt(dr.maximum(1.0 + dr.select(inside, prm.eta2, prm.inv_eta2) * (c * c - 1.0), 0.0))
-    ox_t, oy_t, oz_t = k * mx - eta_io * ix, k * my - eta_io * iy, k * mz - eta_io * iz
-    ox = dr.select(reflect, ox_r, ox_t)
-    oy = dr.select(reflect, oy_r, oy_t)
-    oz = dr.select(reflect, oz_r, oz_t)
-    inv = dr.rsqrt(dr.maximum(ox * ox + oy * oy + oz * oz, TINY_DENOMINATOR))
-    ox, oy, oz = ox * inv, oy * inv, oz * inv
+        # scattered direction (Walter eqs. 39-40 with the errata of docs/theory.md §4.3)
+        ox_r, oy_r, oz_r = 2.0 * c * mx - ix, 2.0 * c * my - iy, 2.0 * c * mz - iz
+        k = eta_io * c - dr.sqrt(dr.maximum(1.0 + dr.select(inside, eta2, inv_eta2) * (c * c - 1.0), 0.0))
+        ox_t, oy_t, oz_t = k * mx - eta_io * ix, k * my - eta_io * iy, k * mz - eta_io * iz
+        ox = dr.select(reflect, ox_r, ox_t)
+        oy = dr.select(reflect, oy_r, oy_t)
+        oz = dr.select(reflect, oz_r, oz_t)
+        inv = dr.rsqrt(dr.maximum(ox * ox + oy * oy + oz * oz, TINY_DENOMINATOR))
+        ox, oy, oz = ox * inv, oy * inv, oz * inv
 
-    # importance weight of m (expectation 1) and shadowing of the scattered ray (survival)
-    cos_on = _dot(ox, oy, oz, nsx, nsy, nsz)
-    w_m = dr.maximum(c, 0.0) * smith_g1(cos_in, beta, microfacets) / dr.maximum(cos_in * cos_m, TINY_DENOMINATOR)
-    right_side = dr.select(reflect, cos_on > 0.0, cos_on < 0.0)
-    g1_o = dr.select(right_side, smith_g1(dr.abs(cos_on), beta, microfacets), 0.0)
-    w_new = w * w_m
-    # the scattered ray must also leave the macro surface on the chosen side
-    o_out = oy * py + oz * pz                       # > 0: leaving the fiber outward
-    goes_out = (~inside & reflect) | (inside & ~reflect)
-    macro_ok = dr.select(goes_out, o_out > 0.0, o_out < 0.0)
-    shadowed = (u4 >= g1_o) & (c > 0.0)
-    w_m_zero = c <= 0.0                              # zero-valued sample of the estimator, not loss
+        # importance weight of m (expectation 1) and shadowing of the scattered ray (survival)
+        cos_on = _dot(ox, oy, oz, nsx, nsy, nsz)
+        w_m = dr.maximum(c, 0.0) * smith_g1(cos_in, beta, microfacets) / dr.maximum(cos_in * cos_m, TINY_DENOMINATOR)
+        right_side = dr.select(reflect, cos_on > 0.0, cos_on < 0.0)
+        g1_o = dr.select(right_side, smith_g1(dr.abs(cos_on), beta, microfacets), 0.0)
+        w_new = w * w_m
+        # the scattered ray must also leave the macro surface on the chosen side
+        o_out = oy * py + oz * pz                       # > 0: leaving the fiber outward
+        goes_out = (~inside & reflect) | (inside & ~reflect)
+        macro_ok = dr.select(goes_out, o_out > 0.0, o_out < 0.0)
+        shadowed = (u4 >= g1_o) & (c > 0.0)
+        w_m_zero = c <= 0.0                              # zero-valued sample of the estimator, not loss
 
-    lost_back = active & (backfacing | (~macro_ok & ~shadowed & ~w_m_zero))
-    lost_shadow = active & ~backfacing & shadowed
-    dead_zero = active & ~backfacing & w_m_zero
-    escaped = active & ~backfacing & ~shadowed & ~w_m_zero & macro_ok & goes_out
-    stays = active & ~backfacing & ~shadowed & ~w_m_zero & macro_ok & ~goes_out
+        lost_back = active & (backfacing | (~macro_ok & ~shadowed & ~w_m_zero))
+        lost_shadow = active & ~backfacing & shadowed
+        dead_zero = active & ~backfacing & w_m_zero
+        escaped = active & ~backfacing & ~shadowed & ~w_m_zero & macro_ok & goes_out
+        stays = active & ~backfacing & ~shadowed & ~w_m_zero & macro_ok & ~goes_out
 
-    # paths that end here record their outcome; escaped ones keep their exit direction
-    lobe = dr.minimum(seg, last_lobe)
-    outcome = dr.select(escaped, lobe, outcome)
-    outcome = dr.select(lost_shadow | dead_zero, code_shadow, outcome)
-    outcome = dr.select(lost_back, code_back, outcome)
-    w = dr.select(lost_back & backfacing, w, dr.select(lost_back | lost_shadow | escaped, w_new, w))
-    w = dr.select(dead_zero, 0.0, w)      # a zero-valued sample of the estimator, not a loss
+        # paths that end here record their outcome; escaped ones keep their exit direction
+        lobe = dr.minimum(seg, last_lobe)
+        outcome = dr.select(escaped, lobe, outcome)
+        outcome = dr.select(lost_shadow | dead_zero, code_shadow, outcome)
+        outcome = dr.select(lost_back, code_back, outcome)
+        w = dr.select(lost_back & backfacing, w, dr.select(lost_back | lost_shadow | escaped, w_new, w))
+        w = dr.select(dead_zero, 0.0, w)      # a zero-valued sample of the estimator, not a loss
 
-    # continue inside: move to the next interface along the exact chord
-    a = dr.maximum(oy * oy + oz * oz, _MIN_CROSS_SECTION2)
-    b = 2.0 * (py * oy + pz * oz)
-    t = dr.maximum(-b / a, 0.0)
-    npy = py + t * oy
-    npz = pz + t * oz
-    rn = dr.rsqrt(dr.maximum(npy * npy + npz * npz, TINY_DENOMINATOR))
-    new_seg = seg + 1
-    absorbed = dr.zeros(mod.Bool, dr.width(stays))
-    if analog_mu is not None:
-        # analog absorption (for validating the exp(-mu L) reweighting): the photon is absorbed
-        # on this segment with probability 1 - exp(-mu t)
-        absorbed = stays & (rng.next_float32() >= dr.exp(-analog_mu * t))
+        # continue inside: move to the next interface along the exact chord
+        a = dr.maximum(oy * oy + oz * oz, _MIN_CROSS_SECTION2)
+        b = 2.0 * (py * oy + pz * oz)
+        t = dr.maximum(-b / a, 0.0)
+        npy = py + t * oy
+        npz = pz + t * oz
+        rn = dr.rsqrt(dr.maximum(npy * npy + npz * npz, TINY_DENOMINATOR))
+        new_seg = seg + 1
+        absorbed = dr.zeros(mod.Bool, dr.width(stays))
+        if analog_mu is not None:
+            # analog absorption (for validating the exp(-mu L) reweighting): the photon is absorbed
+            # on this segment with probability 1 - exp(-mu t)
+            absorbed = stays & (rng.next_float32() >= dr.exp(-analog_mu * t))
 
-    py = dr.select(stays, npy * rn, py)
-    pz = dr.select(stays, npz * rn, pz)
-    dx = dr.select(stays | escaped, ox, dx)
-    dy = dr.select(stays | escaped, oy, dy)
-    dz = dr.select(stays | escaped, oz, dz)
-    L = dr.select(stays, L + t, L)
-    seg = dr.select(stays, new_seg, seg)
-    w = dr.select(stays, w_new, w)
-    w = dr.select(absorbed, 0.0, w)
-    active = stays & ~absorbed
+        py = dr.select(stays, npy * rn, py)
+        pz = dr.select(stays, npz * rn, pz)
+        dx = dr.select(stays | escaped, ox, dx)
+        dy = dr.select(stays | escaped, oy, dy)
+        dz = dr.select(stays | escaped, oz, dz)
+        L = dr.select(stays, L + t, L)
+        seg = dr.select(stays, new_seg, seg)
+        w = dr.select(stays, w_new, w)
+        w = dr.select(absorbed, 0.0, w)
+        active = stays & ~absorbed
+        it += 1
     return py, pz, dx, dy, dz, w, L, seg, rng, outcome, active
 
 
@@ -280,8 +257,7 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
     done = 0
     while True:
         n = dr.width(ray)
-        step = _interact_unrolled if done == 0 and UNROLL_FIRST else _interact_loop
-        py, pz, dx, dy, dz, w, L, seg, rng, outcome, active = step(
+        py, pz, dx, dy, dz, w, L, seg, rng, outcome, active = _interact_loop(
             mod, prm, lay, microfacets, max_iter, mu_analog, py, pz, dx, dy, dz, w, L, seg, rng, outcome, active)
         done += max_iter
         truncate = done >= MAX_INTERACTIONS
