@@ -21,22 +21,14 @@ def _best_of(fn, repeats: int) -> float:
     return best
 
 
-def _cpu_seconds() -> float:
-    """CPU time of this process, all threads (user + system)."""
-    import resource
-
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
-
-
 def _best_of_with_cpu(fn, repeats: int) -> tuple[float, float]:
     """(best wall time, best CPU time) over ``repeats`` calls: CPU time, summed over all threads,
     moves less than wall time when other jobs share the cores."""
     wall = cpu = float("inf")
     for _ in range(repeats):
-        c0, t0 = _cpu_seconds(), time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
-        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, _cpu_seconds() - c0)
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
     return wall, cpu
 
 
