@@ -36,13 +36,17 @@ import math
 from dataclasses import dataclass
 
 import drjit as dr
+import numpy as np
 
 from ..microfacets import sample_slope, smith_g1
 from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR
 
 FIRST_PASS = 2           # interactions in pass 1: R and TT finish
-LATER_PASS = 8           # interactions per later pass
+SECOND_PASS = 1          # pass 2: most paths that enter it leave at its first interaction (TRT)
+LATER_PASS = 4           # interactions per later pass
+TAIL_PATHS = 4096        # fewer paths alive than this: one last pass runs them to the end
+BOUNDS_IN_TRACER = True  # reduce the tally's per-group bounds in the pass kernels (Paths.bounds)
 MAX_INTERACTIONS = 4096  # hard cap; what survives it is tallied as truncation loss
 #: floor on the squared cross-section component of an internal direction (a chord along the
 #: axis would be infinitely long): the next-interface distance stays finite
@@ -80,6 +84,17 @@ class _Params:
         self.beta = dr.opaque(F, float(beta))
         self.sin_a = dr.opaque(F, float(math.sin(alpha)))
         self.cos_a = dr.opaque(F, float(math.cos(alpha)))
+        # per-side uniforms of the interaction, rounded in float32 exactly as the per-path
+        # expressions they replace would be (IEEE float32 operations, so the paths do not change):
+        # the ratio eta_i / eta_o (inside: eta, outside: 1 / eta), its square and its reciprocal
+        e = np.float32(eta)
+        inv_e = np.float32(1.0) / e
+        self.inv_eta = dr.opaque(F, float(inv_e))
+        self.eta2 = dr.opaque(F, float(e * e))
+        self.inv_eta2 = dr.opaque(F, float(inv_e * inv_e))
+        self.inv_inv_eta = dr.opaque(F, float(np.float32(1.0) / inv_e))
+        s, c = np.float32(math.sin(alpha)), np.float32(math.cos(alpha))
+        self.neg_sin_a, self.neg_cos_a = dr.opaque(F, float(-s)), dr.opaque(F, float(-c))
 
 
 def _dot(ax, ay, az, bx, by, bz):
@@ -101,6 +116,8 @@ def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: i
     code_shadow = lay.n_lobes + LOSS_CAUSES.index("shadowing")
     code_back = lay.n_lobes + LOSS_CAUSES.index("backfacing")
     sin_a, cos_a, eta, beta = prm.sin_a, prm.cos_a, prm.eta, prm.beta
+    neg_sin_a, neg_cos_a = prm.neg_sin_a, prm.neg_cos_a
+    inv_eta, inv_inv_eta, eta2, inv_eta2 = prm.inv_eta, prm.inv_inv_eta, prm.eta2, prm.inv_eta2
     while active & (it < max_iter):
         u1 = rng.next_float32()
         u2 = rng.next_float32()
@@ -109,17 +126,20 @@ def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: i
 
         inside = seg > 0
         # macro normal n = (0, py, pz); shading normal tilted toward +x, oriented to the incident side
-        sgn = dr.select(inside, -1.0, 1.0)
-        nsx = sgn * sin_a
-        nsy = sgn * cos_a * py
-        nsz = sgn * cos_a * pz
+        # (sgn = -1 inside, +1 outside; sgn * cos_a etc. are selected from the signed uniforms)
+        sgn_cos_a = dr.select(inside, neg_cos_a, cos_a)
+        sgn_sin_a = dr.select(inside, neg_sin_a, sin_a)
+        nsx = sgn_sin_a
+        nsy = sgn_cos_a * py
+        nsz = sgn_cos_a * pz
         ix, iy, iz = -dx, -dy, -dz                         # toward where the ray came from
         cos_in = _dot(ix, iy, iz, nsx, nsy, nsz)
         backfacing = cos_in <= 0.0
 
         # microfacet normal around n_s: m ∝ n_s + s_x t1 + s_y t2
         sx, sy = sample_slope(u1, u2, beta, microfacets)
-        t1x, t1y, t1z = sgn * cos_a, -sgn * sin_a * py, -sgn * sin_a * pz   # along the axis
+        neg_sgn_sin_a = dr.select(inside, sin_a, neg_sin_a)
+        t1x, t1y, t1z = sgn_cos_a, neg_sgn_sin_a * py, neg_sgn_sin_a * pz   # along the axis
         t2x, t2y, t2z = Float(0.0), -pz, py                                            # around the fiber
         mx = nsx + sx * t1x + sy * t2x
         my = nsy + sx * t1y + sy * t2y
@@ -128,13 +148,13 @@ def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: i
         mx, my, mz = mx * inv, my * inv, mz * inv
         cos_m = _dot(mx, my, mz, nsx, nsy, nsz)
         c = _dot(ix, iy, iz, mx, my, mz)
-        eta_io = dr.select(inside, eta, 1.0 / eta)  # eta_i / eta_o
-        fr = fresnel_dielectric(c, 1.0 / eta_io)
+        eta_io = dr.select(inside, eta, inv_eta)  # eta_i / eta_o
+        fr = fresnel_dielectric(c, dr.select(inside, inv_eta, inv_inv_eta))   # 1 / eta_io
         reflect = u3 < fr
 
         # scattered direction (Walter eqs. 39-40 with the errata of docs/theory.md §4.3)
         ox_r, oy_r, oz_r = 2.0 * c * mx - ix, 2.0 * c * my - iy, 2.0 * c * mz - iz
-        k = eta_io * c - dr.sqrt(dr.maximum(1.0 + eta_io * eta_io * (c * c - 1.0), 0.0))
+        k = eta_io * c - dr.sqrt(dr.maximum(1.0 + dr.select(inside, eta2, inv_eta2) * (c * c - 1.0), 0.0))
         ox_t, oy_t, oz_t = k * mx - eta_io * ix, k * my - eta_io * iy, k * mz - eta_io * iz
         ox = dr.select(reflect, ox_r, ox_t)
         oy = dr.select(reflect, oy_r, oy_t)
@@ -228,9 +248,12 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
     active = dr.full(mod.Bool, True, count)
 
     # every ray is written exactly once (in the pass where it ends, or at the cap): no initialisation
-    out = Paths(dr.empty(UInt32, count), dr.empty(Float, count), dr.empty(Float, count))
+    n_groups = lay.n_lobes + len(LOSS_CAUSES)
+    bounds = dr.full(Float, -1e30, 2 * n_groups) if BOUNDS_IN_TRACER else None
+    out = Paths(dr.empty(UInt32, count), dr.empty(Float, count), dr.empty(Float, count), bounds)
     ray = idx
-    max_iter = FIRST_PASS
+    max_iter = pass_length(0, count, 0)
+    n_pass = 0
     done = 0
     while True:
         n = dr.width(ray)
@@ -243,6 +266,11 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
         slot = tally_slot(mod, lay, outcome, dx, dy, dz)
         for dst, src in zip(out, (slot, w, L)):
             dr.scatter(dst, src, ray, finished)
+        # the tally's per-group bounds (max w, max -L) of the paths that end here; a maximum does
+        # not depend on the order of the updates, and per-thread copies (Expand) need no atomics
+        if bounds is not None:
+            dr.scatter_reduce(dr.ReduceOp.Max, bounds, mod.ArrayXf([w, -L]), tally_group(lay, slot), finished,
+                              mode=dr.ReduceMode.Expand)
         if truncate:
             dr.eval(*out)
             break
@@ -268,22 +296,45 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
         rng.state, rng.inc = (dr.gather(UInt64, v, first) for v in dst_u[2:])
         outcome = dr.full(UInt32, code_trunc, n_alive)
         active = dr.full(mod.Bool, True, n_alive)
-        max_iter = LATER_PASS
+        n_pass += 1
+        max_iter = pass_length(n_pass, n_alive, done)
     return out
+
+
+def pass_length(n_pass: int, n_alive: int, done: int) -> int:
+    """Interactions in pass ``n_pass`` (0 first) for ``n_alive`` paths that have had ``done``.
+
+    A pass costs every path in it the pass's length (a SIMD group runs while one of its paths is
+    alive) plus one compaction; the schedule follows how the paths end (paper's 14-μa benchmark,
+    2^23 paths: 8.8 % are alive after pass 1, 43 % of those after one more interaction, then
+    ~10 % end per interaction). The pass lengths do not change any path's result, only the work.
+    """
+    if n_pass == 0:
+        length = FIRST_PASS
+    elif n_pass == 1:
+        length = SECOND_PASS
+    elif n_alive < TAIL_PATHS:
+        length = MAX_INTERACTIONS
+    else:
+        length = LATER_PASS
+    return min(length, MAX_INTERACTIONS - done)
 
 
 class Paths(tuple):
     """Per-path results of a batch in ray order: the tally slot (histogram bin, or loss slot),
-    the weight w and the internal length L."""
+    the weight w and the internal length L; optionally the per-group ``bounds`` of the batch
+    (group-major pairs (max w, max -L) over the group's paths, -1e30 for an empty group, groups
+    as :func:`tally_group`), which the tally otherwise reduces itself."""
 
     __slots__ = ()
 
-    def __new__(cls, slot, w, L):
-        return super().__new__(cls, (slot, w, L))
+    def __new__(cls, slot, w, L, bounds=None):
+        return super().__new__(cls, (slot, w, L) if bounds is None else (slot, w, L, bounds))
 
     slot = property(lambda s: s[0])
     w = property(lambda s: s[1])
     L = property(lambda s: s[2])
+    bounds = property(lambda s: s[3] if len(s) > 3 else None)
 
 
 def tally_slot(mod, lay: Layout, outcome, dx, dy, dz):
@@ -296,3 +347,11 @@ def tally_slot(mod, lay: Layout, outcome, dx, dy, dz):
     escaped = outcome < lay.n_lobes
     return dr.select(escaped, (outcome * lay.n_theta + i_t) * lay.n_phi + i_p,
                      UInt32(lay.n_bins) + (outcome - lay.n_lobes))
+
+
+def tally_group(lay: Layout, slot):
+    """The tally group of a slot: its lobe for a histogram bin, n_lobes + cause for a loss slot."""
+    UInt32 = dr.uint32_array_t(type(slot))
+    per_lobe = lay.n_theta * lay.n_phi
+    nb = lay.n_bins
+    return dr.select(slot < nb, slot // per_lobe, UInt32(lay.n_lobes) + (slot - nb))
