@@ -44,7 +44,7 @@ from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.longitudinal_moments import geometry_from_moments
 from ..lobes.azimuthal import attenuation, azimuthal_scattering_sum, azimuthal_variance, smooth_reflection_azimuth
 from ..special import TINY_DENOMINATOR, gauss_legendre
-from ..simulator import simulate
+from ..simulator import simulate_incidences
 from ..frame import angles
 from .base import sum_lobes
 from .nonseparable import V_MIN, NonSeparable
@@ -132,29 +132,39 @@ class SimulatedEnergies:
         self._lock = threading.Lock()
 
     def ensure(self, nodes) -> None:
-        """Simulate the nodes (indices) not simulated yet."""
+        """Simulate the nodes (indices) not simulated yet, all in one wavefront
+        (:func:`fiberlab.simulator.simulate_incidences`: node k's numbers are those of
+        ``fl.simulate`` at theta[k] with seed + k, bit for bit, whichever nodes share the call)."""
         with self._lock:
-            for k in sorted(set(int(i) for i in nodes)):
-                if not np.isnan(self.loss[0, k]):
-                    continue
-                t0 = time.perf_counter()
-                ds = simulate(self.fiber, float(self.theta[k]), rays=self.rays, seed=self.seed + k,
-                              resolution=(2, PROFILE_BINS), backend=self.backend)
-                self.energy[:, :, k] = ds["energy"].values
-                g = LatLong(2, PROFILE_BINS)
-                prof = (ds["S"].sel(lobe=list(LOBES)).values * g.solid_angle[None, None, :, None]).sum(axis=-1)
-                tot = prof.sum(axis=-1, keepdims=True)                       # (lobe, channel, 1)
-                p = (np.where(tot > 0, prof / np.maximum(tot, 1e-300), 0.0)).mean(axis=1)   # (lobe, theta)
-                for li in range(len(LOBES)):
-                    if np.mean(self.energy[li, :, k]) >= PROFILE_MIN_ENERGY and p[li].sum() > 0:
-                        w = p[li] / p[li].sum()
-                        m = float((w * g.theta).sum())
-                        var = float((w * (g.theta - m) ** 2).sum()) - (math.pi / PROFILE_BINS) ** 2 / 12.0
-                        self.profile_mean[li, k] = m
-                        self.profile_std[li, k] = math.sqrt(max(var, (0.1 * math.pi / PROFILE_BINS) ** 2))
-                self.stderr[:, :, k] = ds["energy_stderr"].values
-                self.loss[:, k] = ds["loss"].values
-                self.seconds += time.perf_counter() - t0
+            todo = [k for k in sorted(set(int(i) for i in nodes)) if np.isnan(self.loss[0, k])]
+            if not todo:
+                return
+            t0 = time.perf_counter()
+            ds = simulate_incidences(self.fiber, [float(self.theta[k]) for k in todo], rays=self.rays,
+                                     seeds=[self.seed + k for k in todo], resolution=(2, PROFILE_BINS),
+                                     backend=self.backend)
+            energy, stderr, loss = ds["energy"].values, ds["energy_stderr"].values, ds["loss"].values
+            S = ds["S"].values                                       # (node, lobe, channel, theta, phi)
+            for j, k in enumerate(todo):
+                self.energy[:, :, k] = energy[j]
+                self._profile_moments(k, S[j])
+                self.stderr[:, :, k] = stderr[j]
+                self.loss[:, k] = loss[j]
+            self.seconds += time.perf_counter() - t0
+
+    def _profile_moments(self, k: int, S: np.ndarray) -> None:
+        """profile_mean / profile_std of node k from its (lobe, channel, theta_o, phi) image."""
+        g = LatLong(2, PROFILE_BINS)
+        prof = (S * g.solid_angle[None, None, :, None]).sum(axis=-1)
+        tot = prof.sum(axis=-1, keepdims=True)                       # (lobe, channel, 1)
+        p = (np.where(tot > 0, prof / np.maximum(tot, 1e-300), 0.0)).mean(axis=1)   # (lobe, theta)
+        for li in range(len(LOBES)):
+            if np.mean(self.energy[li, :, k]) >= PROFILE_MIN_ENERGY and p[li].sum() > 0:
+                w = p[li] / p[li].sum()
+                m = float((w * g.theta).sum())
+                var = float((w * (g.theta - m) ** 2).sum()) - (math.pi / PROFILE_BINS) ** 2 / 12.0
+                self.profile_mean[li, k] = m
+                self.profile_std[li, k] = math.sqrt(max(var, (0.1 * math.pi / PROFILE_BINS) ** 2))
 
     def profile_at(self, theta_i, lobe: int):
         """(mean, std) of theta_o of ``lobe`` at incidences theta_i (numpy, linear between nodes; NaN

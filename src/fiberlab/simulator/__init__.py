@@ -16,6 +16,16 @@ returns an xarray Dataset:
 =================  =========================  ====================================================
 
 attrs: eta, beta, alpha, microfacets, theta_i, rays, seed, version, seconds, backend, and the tracer's limits.
+
+Many incidences in one wavefront:
+
+    sims = fiberlab.simulate_incidences(fiber, theta_i=[0.1, 0.5, 1.2], rays=200_000, seeds=[7, 8, 9])
+
+traces every incidence's paths in the same kernel launches and returns the same variables with a
+leading ``incidence`` dimension (coordinates ``theta_i`` and ``seed`` along it);
+``sims.isel(incidence=k)`` is bit for bit ``simulate(fiber, theta_i[k], rays, seeds[k])``. A
+simulation's cost at small β is mostly the loop over interactions (one kernel launch per pass of
+the few trapped paths, whatever their number), which the incidences then share.
 """
 from __future__ import annotations
 
@@ -36,6 +46,9 @@ from .tracer import LOSS_CAUSES, Layout
 
 #: rays per batch; part of the definition of a run (h is stratified per batch), so fixed
 BATCH = 1 << 23
+#: most paths of one wavefront of :func:`simulate_incidences` (all its incidences together; ~120
+#: bytes of tracer state per path); more incidences are traced in several wavefronts
+WAVEFRONT = 1 << 24
 
 
 def _seed_state(seed: int) -> int:
@@ -91,34 +104,106 @@ def simulate(fiber: Fiber, theta_i: float, rays: int = 10_000_000, seed: int = 0
     return ds
 
 
+def simulate_incidences(fiber: Fiber, theta_i: Sequence[float], rays: int = 10_000_000,
+                        seeds: int | Sequence[int] = 0, *, mu_a: float | Iterable[float] | None = None,
+                        resolution: Sequence[int] = (400, 100), backend: str = "llvm",
+                        progress: Callable[[int, int], None] | None = None) -> xr.Dataset:
+    """:func:`simulate` at every incidence of ``theta_i`` (radians), ``rays`` paths each, traced
+    together: up to WAVEFRONT paths (all incidences) share each wavefront's kernel launches.
+
+    ``seeds`` is one seed for every incidence or one per incidence. The result has the variables of
+    :func:`simulate` with a leading ``incidence`` dimension and the coordinates ``theta_i`` and
+    ``seed`` along it; ``.isel(incidence=k)`` equals ``simulate(fiber, theta_i[k], rays, seeds[k],
+    mu_a=mu_a, resolution=resolution)`` bit for bit (the same per-path random states and strata of
+    h, the same fixed-point tally per incidence). attrs: those of :func:`simulate` but theta_i and
+    seed; ``seconds`` is the whole call's. ``progress(done, total)`` counts paths of all incidences.
+    """
+    if not isinstance(fiber, Fiber):
+        raise FiberlabError(f"expected a fiberlab.Fiber, got {type(fiber).__name__}")
+    if isinstance(theta_i, (str, bytes)) or not isinstance(theta_i, (Sequence, np.ndarray)):
+        raise FiberlabError(f"theta_i must be a sequence of incidences (radians), got {theta_i!r}")
+    thetas = [check_theta("theta_i", t) for t in np.asarray(theta_i, dtype=object).ravel()]
+    if not thetas:
+        raise FiberlabError("theta_i must hold at least one incidence")
+    rays = check_rays(rays)
+    seed_list = [seeds] * len(thetas) if isinstance(seeds, (int, np.integer)) else seeds
+    if isinstance(seed_list, (str, bytes)) or not isinstance(seed_list, (Sequence, np.ndarray)):
+        raise FiberlabError(f"seeds must be a non-negative integer or one per incidence, got {seeds!r}")
+    seed_list = list(np.asarray(seed_list, dtype=object).ravel())
+    if len(seed_list) != len(thetas):
+        raise FiberlabError(f"seeds must be one per incidence: {len(seed_list)} seeds for {len(thetas)} incidences")
+    for sd in seed_list:
+        if isinstance(sd, bool) or not isinstance(sd, (int, np.integer)) or sd < 0:
+            raise FiberlabError(f"seeds must be non-negative integers, got {sd!r}")
+    seed_list = [int(sd) for sd in seed_list]
+    mus = fiber.mu_a if mu_a is None else as_mu_a(mu_a)
+    n_phi, n_theta = check_resolution(resolution)
+    mod = _backend.arrays(backend)
+    lay = Layout(len(LOBES), n_theta, n_phi)
+    n_inc = len(thetas)
+    tally = Tally(mod, lay, mus, nodes=n_inc)
+    states = [_seed_state(sd) for sd in seed_list]
+
+    t0 = time.perf_counter()
+    done = 0
+    while done < rays:
+        count = min(BATCH, rays - done)
+        per_wave = max(1, WAVEFRONT // count)
+        for k0 in range(0, n_inc, per_wave):
+            k1 = min(k0 + per_wave, n_inc)
+            paths = tracer.trace_batch(mod, done, count, states[k0:k1], thetas[k0:k1], fiber.eta, fiber.beta,
+                                       fiber.alpha, lay, microfacets=fiber.microfacets)
+            tally.add(paths, first_node=k0, n_nodes=k1 - k0)
+            if progress is not None:
+                progress(done * n_inc + count * k1, rays * n_inc)
+        done += count
+    seconds = time.perf_counter() - t0
+    ds = _dataset(tally, lay, fiber, thetas, rays, seed_list, mus, seconds, backend)
+    ds.attrs["absorption"] = "reweighted"
+    return ds
+
+
 def _dataset(tally: Tally, lay: Layout, fiber: Fiber, theta_i, rays, seed, mus, seconds, backend) -> xr.Dataset:
+    """The result Dataset; with ``theta_i`` and ``seed`` sequences (one per tally node), the
+    variables carry a leading ``incidence`` dimension."""
     from ..version import __version__
 
     g = LatLong(lay.n_phi, lay.n_theta)
-    S = tally.histogram(g.solid_angle)                           # power fraction per bin / solid angle
-    ge, gs = tally.group_energy(), tally.group_stderr()
+    multi = isinstance(theta_i, list)
+    nodes = range(tally.nodes)
+    lead = ("incidence",) if multi else ()
+    pick = (lambda per_node: np.stack([per_node(k) for k in nodes])) if multi else (lambda per_node: per_node(0))
+    # power fraction per bin / solid angle
+    S = tally.histogram(g.solid_angle, node=None) if multi else tally.histogram(g.solid_angle)
+    ge, gs = pick(tally.group_energy), pick(tally.group_stderr)
     nl = lay.n_lobes
+    coords = {"lobe": list(LOBES), "mu_a": list(mus), "cause": list(LOSS_CAUSES), **g.coords()}
+    if multi:
+        coords.update(theta_i=("incidence", np.asarray(theta_i, dtype=np.float64)),
+                      seed=("incidence", np.asarray(seed, dtype=np.int64)))
     ds = xr.Dataset(
         {
-            "S": (("lobe", "mu_a", "theta_o", "phi"), S),
-            "energy": (("lobe", "mu_a"), ge[:nl]),
-            "energy_stderr": (("lobe", "mu_a"), gs[:nl]),
-            "loss": (("mu_a",), ge[nl:].sum(axis=0)),
-            "loss_cause": (("cause", "mu_a"), ge[nl:]),
-            "total_stderr": (("mu_a",), tally.total_stderr()),
+            "S": (lead + ("lobe", "mu_a", "theta_o", "phi"), S),
+            "energy": (lead + ("lobe", "mu_a"), ge[..., :nl, :]),
+            "energy_stderr": (lead + ("lobe", "mu_a"), gs[..., :nl, :]),
+            "loss": (lead + ("mu_a",), pick(lambda k: tally.group_energy(k)[nl:].sum(axis=0))),
+            "loss_cause": (lead + ("cause", "mu_a"), ge[..., nl:, :]),
+            "total_stderr": (lead + ("mu_a",), pick(tally.total_stderr)),
         },
-        coords={"lobe": list(LOBES), "mu_a": list(mus), "cause": list(LOSS_CAUSES), **g.coords()},
+        coords=coords,
     )
     ds["S"].attrs.update(units="1/sr", long_name="scattering function S(theta_i, theta_o, phi)")
     ds["theta_o"].attrs.update(units="rad", long_name="exit longitudinal angle (bin centre)")
     ds["phi"].attrs.update(units="rad", long_name="azimuth phi_o - phi_i (bin centre)")
     ds["mu_a"].attrs.update(long_name="absorption coefficient per unit fiber radius")
-    ds.attrs.update(
-        kind="simulation", eta=fiber.eta, beta=fiber.beta, alpha=fiber.alpha, microfacets=fiber.microfacets,
-        theta_i=float(theta_i),
-        rays=int(rays), seed=int(seed), version=__version__, seconds=float(seconds), backend=backend,
-        batch=tracer_batch(), max_interactions=tracer.MAX_INTERACTIONS,
-    )
+    ds.attrs.update(kind="simulation", eta=fiber.eta, beta=fiber.beta, alpha=fiber.alpha, microfacets=fiber.microfacets)
+    if not multi:
+        ds.attrs.update(theta_i=float(theta_i))
+    ds.attrs.update(rays=int(rays))
+    if not multi:
+        ds.attrs.update(seed=int(seed))
+    ds.attrs.update(version=__version__, seconds=float(seconds), backend=backend,
+                    batch=tracer_batch(), max_interactions=tracer.MAX_INTERACTIONS)
     return ds
 
 
@@ -126,4 +211,4 @@ def tracer_batch() -> int:
     return BATCH
 
 
-__all__ = ["simulate", "LOSS_CAUSES"]
+__all__ = ["simulate", "simulate_incidences", "LOSS_CAUSES"]

@@ -17,6 +17,11 @@ takes the square of that one's attenuation (the paper's μ_a list needs 3 expone
 One packet scatter of up to 16 values per path (μ innermost) with ReduceMode.Expand keeps the
 tally cheap. The second moments per group give the Monte Carlo standard
 error of every lobe energy.
+
+A tally of ``nodes`` incidences traced in one wavefront (``tracer.trace_batch`` with a sequence of
+θi) keeps one block of slots and groups per incidence: node k's slots start at k n_slots, its groups
+at k n_groups. Every scale, sum and conversion of node k is the one a single-incidence tally of its
+paths computes, so its results are bit-identical to tracing that incidence alone.
 """
 from __future__ import annotations
 
@@ -92,34 +97,56 @@ def attenuations(mu: tuple[float, ...], dL):
 class Tally:
     """float64 totals over batches: per-slot sums and per-group sums of squares, for each μ_k."""
 
-    def __init__(self, mod, layout: Layout, mu_a: tuple[float, ...]):
+    def __init__(self, mod, layout: Layout, mu_a: tuple[float, ...], nodes: int = 1):
         self.mod = mod
         self.lay = layout
         self.mu = tuple(float(m) for m in mu_a)
+        self.nodes = int(nodes)
         self.n_groups = layout.n_lobes + len(LOSS_CAUSES)
-        # per-slot sums, slot-major with μ innermost, accumulated by Dr.Jit (float64) across batches
-        self._acc = dr.zeros(mod.Float64, layout.n_slots * len(self.mu))
+        # per-slot sums, node-major, then slot-major with μ innermost, accumulated by Dr.Jit
+        # (float64) across batches
+        self._acc = dr.zeros(mod.Float64, self.nodes * layout.n_slots * len(self.mu))
         self._sums = None
-        self._group_energy = None
-        self.squares = np.zeros((self.n_groups, len(self.mu)))
-        self.rays = 0
+        self._group_energy = {}
+        self.squares = np.zeros((self.nodes * self.n_groups, len(self.mu)))
+        #: paths tallied per node
+        self.node_rays = np.zeros(self.nodes, dtype=np.int64)
+
+    @property
+    def rays(self) -> int:
+        """Paths tallied (per node: every batch adds the same count to each of its nodes)."""
+        return int(self.node_rays.max())
 
     def _group(self, slot):
+        """The group of a node-local slot; with ``nodes`` > 1 the slots and groups are global."""
         UInt32 = dr.uint32_array_t(type(slot))
         per_lobe = self.lay.n_theta * self.lay.n_phi
         nb = self.lay.n_bins
-        return dr.select(slot < nb, slot // per_lobe, UInt32(self.lay.n_lobes) + (slot - nb))
+        if self.nodes == 1:
+            return dr.select(slot < nb, slot // per_lobe, UInt32(self.lay.n_lobes) + (slot - nb))
+        node = slot // self.lay.n_slots
+        s = slot - node * self.lay.n_slots
+        return node * self.n_groups + dr.select(s < nb, s // per_lobe, UInt32(self.lay.n_lobes) + (s - nb))
 
-    def add(self, paths, zero_absorption: bool = False) -> None:
+    def add(self, paths, zero_absorption: bool = False, first_node: int = 0, n_nodes: int = 1) -> None:
         """Accumulate one batch of traced paths (tracer.trace_batch). ``zero_absorption`` tallies
-        every μ channel as if L = 0 (for analog absorption, already applied by the tracer)."""
+        every μ channel as if L = 0 (for analog absorption, already applied by the tracer). A batch
+        of ``n_nodes`` incidences (equal counts, incidence-major) is tallied into nodes
+        first_node ... first_node + n_nodes - 1."""
         mod, F, U64, UInt32 = self.mod, self.mod.Float, self.mod.UInt64, self.mod.UInt32
+        if first_node < 0 or first_node + n_nodes > self.nodes or dr.width(paths.slot) % n_nodes:
+            raise ValueError("Tally.add: the batch does not fit the tally's nodes")
+        n = dr.width(paths.slot) // n_nodes                 # paths per node
         slot = paths.slot
+        if self.nodes > 1:
+            # node-local slots to global ones: node k's block starts at k n_slots
+            node = dr.arange(UInt32, n * n_nodes) // n
+            slot = slot + (node + first_node) * self.lay.n_slots
         w, L = paths.w, (dr.zeros(F, dr.width(paths.w)) if zero_absorption else paths.L)
-        n = dr.width(slot)
-        G = self.n_groups
+        G = self.n_groups * n_nodes                          # groups of this batch's nodes
+        g0 = first_node * self.n_groups                      # the first of them, globally
         n_mu = len(self.mu)
-        group = self._group(slot)
+        group = self._group(slot) - g0
         # per-group bounds of a contribution, max w and min L, in one packet reduction of (w, -L)
         # (a third of the cost of two separate ones)
         bounds = dr.full(F, -1e30, 2 * G)
@@ -127,7 +154,7 @@ class Tally:
         dr.eval(bounds)
         b = np.asarray(bounds, dtype=np.float64).reshape(G, 2)
         wmax_h, lmin_h = b[:, 0], -b[:, 1]
-        cnt_h = np.full(G, float(n))          # the batch size bounds every group's path count
+        cnt_h = np.full(G, float(n))          # the node's batch size bounds every group's path count
         # The scale of group g at μ_k is S_g exp(μ_k B_g) with
         #   S_g = exp(A_g),  A_g = 62 ln 2 - ln(n) - ln(max w in g),  B_g = min L in g,
         # so that n * (largest contribution) * scale <= 2^62 and no uint64 sum overflows; the
@@ -157,10 +184,10 @@ class Tally:
                 q = dr.select(zero, 0.0, c if att[k] is None else c * att[k])
                 vals.append(U64(q + 0.5))
                 sq.append(U64(q * q * sqf + 0.5))
-            tgt = dr.zeros(U64, self.lay.n_slots * width)
+            tgt = dr.zeros(U64, n_nodes * self.lay.n_slots * width)
             tsq = dr.zeros(U64, G * width)
             v, v2 = (vals[0], sq[0]) if width == 1 else (Packet(vals), Packet(sq))
-            dr.scatter_reduce(dr.ReduceOp.Add, tgt, v, slot, mode=dr.ReduceMode.Expand)
+            dr.scatter_reduce(dr.ReduceOp.Add, tgt, v, slot - first_node * self.lay.n_slots, mode=dr.ReduceMode.Expand)
             dr.scatter_reduce(dr.ReduceOp.Add, tsq, v2, group, mode=dr.ReduceMode.Expand)
             dr.eval(tgt, tsq)
             nk = k_end - start
@@ -169,64 +196,84 @@ class Tally:
             log_scale_sq = 2.0 * log_scale + np.log(sq_factor.astype(np.float64))[:, None]
             # integer sums to float64 on the Dr.Jit side: every slot of a group shares its scale
             inv = mod.Float64(np.exp(-log_scale).ravel())
-            idx = dr.arange(UInt32, self.lay.n_slots * nk)
-            s = idx // nk
+            idx = dr.arange(UInt32, n_nodes * self.lay.n_slots * nk)
+            s = idx // nk                                    # the batch's slot
             kk = idx - s * nk
+            s_all = s + first_node * self.lay.n_slots        # the tally's slot
             ints = mod.Float64(dr.gather(U64, tgt, s * width + kk))
-            dr.scatter_reduce(dr.ReduceOp.Add, self._acc, ints * dr.gather(mod.Float64, inv, self._group(s) * nk + kk),
-                              s * n_mu + start + kk)
+            dr.scatter_reduce(dr.ReduceOp.Add, self._acc,
+                              ints * dr.gather(mod.Float64, inv, (self._group(s_all) - g0) * nk + kk),
+                              s_all * n_mu + start + kk)
             ints_sq = np.asarray(tsq, dtype=np.uint64).reshape(G, width)[:, :nk]
-            self.squares[:, start:k_end] += ints_sq.astype(np.float64) * np.exp(-log_scale_sq)
+            self.squares[g0:g0 + G, start:k_end] += ints_sq.astype(np.float64) * np.exp(-log_scale_sq)
         dr.eval(self._acc)
         self._sums = None
-        self.rays += n
+        self.node_rays[first_node:first_node + n_nodes] += n
 
     @property
     def sums(self) -> np.ndarray:
-        """float64 per-slot totals, shape (slot, mu)."""
+        """float64 per-slot totals, shape (slot, mu) (node-major slots when ``nodes`` > 1)."""
         if self._sums is None:
-            self._sums = np.asarray(self._acc, dtype=np.float64).reshape(self.lay.n_slots, len(self.mu))
-            self._group_energy = None
+            self._sums = np.asarray(self._acc, dtype=np.float64).reshape(self.nodes * self.lay.n_slots, len(self.mu))
+            self._group_energy = {}
         return self._sums
 
     # -- results -----------------------------------------------------------------------------------
-    def histogram(self, solid_angle: np.ndarray | None = None) -> np.ndarray:
-        """Per-bin power fractions, shape (lobe, mu, theta, phi); divided by ``solid_angle`` (per
-        theta_o row) when given. One Dr.Jit gather from the slot-major totals (no host transpose)."""
+    def histogram(self, solid_angle: np.ndarray | None = None, node: int | None = 0) -> np.ndarray:
+        """Per-bin power fractions of ``node``, shape (lobe, mu, theta, phi), or of every node,
+        (node, lobe, mu, theta, phi), for ``node=None``; divided by ``solid_angle`` (per theta_o row)
+        when given. One Dr.Jit gather from the slot-major totals (no host transpose)."""
         lay, mod = self.lay, self.mod
         n_mu, per = len(self.mu), lay.n_theta * lay.n_phi
         UInt32, F64 = mod.UInt32, mod.Float64
-        o = dr.arange(UInt32, lay.n_lobes * n_mu * per)
+        nodes = range(self.nodes) if node is None else [node]
+        size = lay.n_lobes * n_mu * per
+        o = dr.arange(UInt32, len(nodes) * size)
+        if node is None:
+            nd = o // size
+            o = o - nd * size
+        else:
+            nd = UInt32(node)
         lobe_mu = o // per
         b = o - lobe_mu * per
         lobe = lobe_mu // n_mu
         k = lobe_mu - lobe * n_mu
-        h = dr.gather(F64, self._acc, (lobe * per + b) * n_mu + k) / dr.opaque(F64, float(max(self.rays, 1)))
+        rays = F64(np.maximum(self.node_rays, 1).astype(np.float64))
+        h = dr.gather(F64, self._acc, ((nd * lay.n_slots + lobe * per + b) * n_mu + k)) / dr.gather(F64, rays, nd)
         if solid_angle is not None:
             sa = F64(np.ascontiguousarray(solid_angle, dtype=np.float64))
             h = h / dr.gather(F64, sa, b // lay.n_phi)
-        return np.asarray(h, dtype=np.float64).reshape(lay.n_lobes, n_mu, lay.n_theta, lay.n_phi)
+        shape = (lay.n_lobes, n_mu, lay.n_theta, lay.n_phi)
+        return np.asarray(h, dtype=np.float64).reshape(shape if node is not None else (self.nodes, *shape))
 
-    def group_energy(self) -> np.ndarray:
-        """(group, mu) fraction of incident power per lobe and loss cause."""
-        sums = self.sums
-        if self._group_energy is None:
+    def _node_sums(self, node: int) -> np.ndarray:
+        """(slot, mu) totals of one node: a contiguous block, reduced exactly as a one-node tally's."""
+        n_slots = self.lay.n_slots
+        return self.sums[node * n_slots:(node + 1) * n_slots]
+
+    def group_energy(self, node: int = 0) -> np.ndarray:
+        """(group, mu) fraction of incident power per lobe and loss cause (of ``node``)."""
+        sums = self._node_sums(node)
+        if node not in self._group_energy:
             lay = self.lay
             lobes = sums[: lay.n_bins].reshape(lay.n_lobes, -1, len(self.mu)).sum(axis=1)
-            self._group_energy = np.concatenate([lobes, sums[lay.n_bins:]]) / max(self.rays, 1)
-        return self._group_energy.copy()
+            self._group_energy[node] = np.concatenate([lobes, sums[lay.n_bins:]]) / max(int(self.node_rays[node]), 1)
+        return self._group_energy[node].copy()
 
-    def total_stderr(self) -> np.ndarray:
+    def _node_squares(self, node: int) -> np.ndarray:
+        return self.squares[node * self.n_groups:(node + 1) * self.n_groups]
+
+    def total_stderr(self, node: int = 0) -> np.ndarray:
         """Standard error of the total (all lobes + loss) per μ_k. Each path ends in exactly one
         group, so the second moment of the total is the sum of the groups' second moments."""
-        n = max(self.rays, 1)
-        mean = self.group_energy().sum(axis=0)
-        var = np.maximum(self.squares.sum(axis=0) / n - mean**2, 0.0)
+        n = max(int(self.node_rays[node]), 1)
+        mean = self.group_energy(node).sum(axis=0)
+        var = np.maximum(self._node_squares(node).sum(axis=0) / n - mean**2, 0.0)
         return np.sqrt(var / n)
 
-    def group_stderr(self) -> np.ndarray:
+    def group_stderr(self, node: int = 0) -> np.ndarray:
         """Monte Carlo standard error of group_energy (per-path second moments)."""
-        n = max(self.rays, 1)
-        mean = self.group_energy()
-        var = np.maximum(self.squares / n - mean**2, 0.0)
+        n = max(int(self.node_rays[node]), 1)
+        mean = self.group_energy(node)
+        var = np.maximum(self._node_squares(node) / n - mean**2, 0.0)
         return np.sqrt(var / n)

@@ -36,6 +36,7 @@ import math
 from dataclasses import dataclass
 
 import drjit as dr
+import numpy as np
 
 from ..microfacets import sample_slope, smith_g1
 from ..optics import fresnel_dielectric
@@ -197,7 +198,7 @@ def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: i
     return py, pz, dx, dy, dz, w, L, seg, rng, outcome, active
 
 
-def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta: float, beta: float,
+def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float, beta: float,
                 alpha: float, lay: Layout, analog_mu: float | None = None,
                 microfacets: str = "beckmann") -> "Paths":
     """Trace ``count`` paths numbered first_ray ... first_ray + count - 1 (one batch).
@@ -207,28 +208,53 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i: float, eta
     absorption (paths are killed inside with probability 1 - exp(-mu t) per segment); it exists to
     test the exp(-mu_a L) reweighting against an independent estimator. ``microfacets`` names the
     distribution (microfacets.DISTRIBUTIONS); each compiles to its own kernel.
+
+    Many incidences in one wavefront: ``theta_i`` and ``seed_state`` may be equal-length sequences
+    (one entry per incidence). The batch then holds ``count`` paths per incidence, incidence-major
+    (path j of incidence k at position k count + j), and each is traced exactly as path j of a
+    batch of that incidence alone: the same random state, stratum of h and direction, so the same
+    result bit for bit. Only the entry direction and the random state differ between incidences.
     """
     Float, UInt32, UInt64 = mod.Float, mod.UInt32, mod.UInt64
-    prm = _Params(mod, theta_i, eta, beta, alpha)
+    thetas = [float(t) for t in (theta_i if isinstance(theta_i, (list, tuple, np.ndarray)) else [theta_i])]
+    states = [int(s) for s in (seed_state if isinstance(seed_state, (list, tuple, np.ndarray)) else [seed_state])]
+    if len(states) != len(thetas):
+        raise ValueError("trace_batch: one seed state per incidence")
+    prm = _Params(mod, thetas[0], eta, beta, alpha)
     mu_analog = None if analog_mu is None else dr.opaque(Float, float(analog_mu))
-    idx = dr.arange(UInt32, count)
-    rng = mod.PCG32(count, initstate=seed_state, initseq=UInt64(idx) + dr.opaque(UInt64, first_ray))
+    total = count * len(thetas)
+    idx = dr.arange(UInt32, total)
+    if len(thetas) == 1:
+        local = idx
+        initstate, initseq = states[0], UInt64(idx) + dr.opaque(UInt64, first_ray)
+        sin_ti, cos_ti = prm.sin_ti, prm.cos_ti
+    else:
+        node = idx // count                          # the incidence of each lane
+        local = idx - node * count                   # its path number within that incidence
+        # PCG32(size, ...) adds the lane index to both initstate and initseq; subtracting the
+        # lane's offset (mod 2^64) leaves path j of every incidence the state of lane j alone
+        offset = UInt64(idx - local)
+        initstate = dr.gather(UInt64, UInt64(states), node) - offset
+        initseq = UInt64(local) + dr.opaque(UInt64, first_ray) - offset
+        sin_ti = dr.gather(Float, Float([math.sin(t) for t in thetas]), node)
+        cos_ti = dr.gather(Float, Float([math.cos(t) for t in thetas]), node)
+    rng = mod.PCG32(total, initstate=initstate, initseq=initseq)
     u = rng.next_float32()
-    h = -1.0 + 2.0 * (Float(idx) + u) / dr.opaque(Float, float(count))
+    h = -1.0 + 2.0 * (Float(local) + u) / dr.opaque(Float, float(count))
     py = dr.sqrt(dr.maximum(1.0 - h * h, 0.0))     # entry point (cos γ, -h): docs/theory.md §5.2
     pz = -h
-    dx = dr.full(Float, -1.0, count) * prm.sin_ti   # propagation direction -w_i
-    dy = dr.full(Float, -1.0, count) * prm.cos_ti
-    dz = dr.zeros(Float, count)
-    w = dr.full(Float, 1.0, count)
-    L = dr.zeros(Float, count)
-    seg = dr.zeros(UInt32, count)
+    dx = dr.full(Float, -1.0, total) * sin_ti       # propagation direction -w_i
+    dy = dr.full(Float, -1.0, total) * cos_ti
+    dz = dr.zeros(Float, total)
+    w = dr.full(Float, 1.0, total)
+    L = dr.zeros(Float, total)
+    seg = dr.zeros(UInt32, total)
     code_trunc = lay.n_lobes + LOSS_CAUSES.index("truncation")
-    outcome = dr.full(UInt32, code_trunc, count)
-    active = dr.full(mod.Bool, True, count)
+    outcome = dr.full(UInt32, code_trunc, total)
+    active = dr.full(mod.Bool, True, total)
 
     # every ray is written exactly once (in the pass where it ends, or at the cap): no initialisation
-    out = Paths(dr.empty(UInt32, count), dr.empty(Float, count), dr.empty(Float, count))
+    out = Paths(dr.empty(UInt32, total), dr.empty(Float, total), dr.empty(Float, total))
     ray = idx
     max_iter = FIRST_PASS
     done = 0
