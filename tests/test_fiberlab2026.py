@@ -126,6 +126,27 @@ def test_nonsep_misses_those_energies_the_control():
     assert fails == 2
 
 
+def test_table_nodes_are_their_own_simulations_whenever_they_are_built():
+    """The lazy table (an image's two nodes) and the complete one (every node in one wavefront) hold
+    the same numbers, bit for bit, and node k is fl.simulate at theta[k] with seed ENERGY_SEED + k
+    (small path counts: the claim is exactness, not accuracy)."""
+    from fiberlab.models import fiberlab2026 as mod
+
+    fib = _fiber(0.05, -2.0, (0.0, 0.3))
+    lazy = mod.SimulatedEnergies(fib, rays=3000)
+    lazy.at(0.6)
+    full = mod.SimulatedEnergies(fib, rays=3000).complete()
+    done = ~np.isnan(lazy.loss[0])
+    assert done.sum() == 2 and not np.isnan(full.loss).any()
+    for name in ("energy", "stderr", "profile_mean", "profile_std"):
+        a, b = getattr(lazy, name)[..., done], getattr(full, name)[..., done]
+        assert np.array_equal(a, b, equal_nan=True), name
+    assert np.array_equal(lazy.loss[:, done], full.loss[:, done])
+    k = int(np.flatnonzero(done)[1])
+    one = fl.simulate(fib, float(full.theta[k]), rays=3000, seed=mod.ENERGY_SEED + k, resolution=(2, mod.PROFILE_BINS))
+    assert np.array_equal(full.energy[:, :, k], one["energy"].values)
+
+
 @pytest.mark.slow
 def test_the_energy_table_is_a_fixed_function_of_the_material():
     """Two models of one material, one built lazily through an image and one complete: the same

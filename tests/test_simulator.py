@@ -361,3 +361,58 @@ def test_dataset_layout_matches_design():
     g = fl.grid.LatLong(400, 100)
     integral = (sim["S"].values * g.solid_angle[None, None, :, None]).sum(axis=(2, 3))
     np.testing.assert_allclose(integral, sim["energy"].values, rtol=1e-9, atol=1e-15)
+
+
+# --- many incidences in one wavefront -------------------------------------------------------------
+
+_INCIDENCE_VARS = ("S", "energy", "energy_stderr", "loss", "loss_cause", "total_stderr")
+
+
+@pytest.mark.parametrize("microfacets,alpha_deg", [("beckmann", 0.0), ("ggx", -3.0)])
+def test_each_incidence_of_a_wavefront_is_bit_identical_to_its_own_simulation(monkeypatch, microfacets, alpha_deg):
+    """simulate_incidences: incidence k is simulate(fiber, theta_i[k], rays, seeds[k]) bit for bit
+    (same per-path random states, strata of h and per-incidence fixed-point tally), whichever
+    incidences share its wavefront: here three wavefronts (WAVEFRONT = 2 incidences of a batch) and
+    two batches per incidence (BATCH lowered for both calls), a repeated theta_i with its own seed and
+    a negative one. Negative control: the neighbour's seed gives different numbers."""
+    from fiberlab import simulator
+
+    monkeypatch.setattr(simulator, "BATCH", 3000)
+    monkeypatch.setattr(simulator, "WAVEFRONT", 6000)
+    fib = fl.Fiber(eta=ETA, beta=0.05, alpha=math.radians(alpha_deg), microfacets=microfacets, mu_a=[0.0, 0.5, 1.0])
+    thetas, seeds = [0.3, -1.2, 0.3, 1.45, 0.0], [5, 6, 7, 8, 9]
+    rays, res = 4500, (16, 8)
+    sims = simulator.simulate_incidences(fib, thetas, rays=rays, seeds=seeds, resolution=res)
+    assert sims["S"].dims == ("incidence", "lobe", "mu_a", "theta_o", "phi")
+    assert list(sims.theta_i.values) == thetas and list(sims.seed.values) == seeds
+    for k, (t, s) in enumerate(zip(thetas, seeds)):
+        one = fl.simulate(fib, t, rays=rays, seed=s, resolution=res)
+        for v in _INCIDENCE_VARS:
+            assert np.array_equal(sims[v].isel(incidence=k).values, one[v].values), (k, v)
+    other = fl.simulate(fib, thetas[2], rays=rays, seed=seeds[0], resolution=res)
+    assert not np.array_equal(sims["energy"].isel(incidence=2).values, other["energy"].values)
+
+
+def test_one_seed_for_every_incidence():
+    """An int seed applies to every incidence (each incidence equals simulate with that seed)."""
+    from fiberlab.simulator import simulate_incidences
+
+    fib = fl.Fiber(eta=ETA, beta=0.2)
+    sims = simulate_incidences(fib, np.array([0.1, 0.9]), rays=2000, seeds=3, resolution=(8, 4))
+    assert np.array_equal(sims["energy"].isel(incidence=1).values,
+                          fl.simulate(fib, 0.9, rays=2000, seed=3, resolution=(8, 4))["energy"].values)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(theta_i=0.3), "sequence"), (dict(theta_i=[]), "at least one"), (dict(theta_i=[0.1, math.pi / 2]), "theta_i"),
+    (dict(theta_i=[float("nan")]), "theta_i"), (dict(theta_i="0.3"), "sequence"), (dict(seeds=[1]), "one per incidence"),
+    (dict(seeds=[1, -2]), "non-negative"), (dict(seeds=-1), "non-negative"), (dict(seeds=[1, 2.5]), "non-negative"),
+    (dict(seeds="12"), "seeds"), (dict(rays=0), "rays"), (dict(resolution=(0, 4)), "resolution"), (dict(mu_a=[]), "mu_a"),
+])
+def test_simulate_incidences_bad_input_gets_a_clear_error(kwargs, match):
+    from fiberlab.simulator import simulate_incidences
+
+    call = dict(theta_i=[0.1, 0.4], rays=100, seeds=[1, 2])
+    call.update(kwargs)
+    with pytest.raises(FiberlabError, match=match):
+        simulate_incidences(fl.Fiber(eta=ETA, beta=0.1), **call)

@@ -178,8 +178,8 @@ class Tally:
             vals, sq = [], []
             for k in range(start, start + width):
                 if k >= k_end:                                  # padding of the packet
-                    vals.append(dr.zeros(U64, n))
-                    sq.append(dr.zeros(U64, n))
+                    vals.append(dr.zeros(U64, n * n_nodes))
+                    sq.append(dr.zeros(U64, n * n_nodes))
                     continue
                 q = dr.select(zero, 0.0, c if att[k] is None else c * att[k])
                 vals.append(U64(q + 0.5))
