@@ -503,7 +503,7 @@ def render(
 
 @app.command()
 def bench(
-    what: str = typer.Argument("all", help="simulate, eval, sample, render, grid or all (all but grid)"),
+    what: str = typer.Argument("all", help="simulate, eval, sample, render, grid, table or all (all but grid)"),
     rays: str = typer.Option("2**23", help="paths per timed simulator run (a number such as 8e6, or 2**23)"),
 ):
     """Throughput benchmarks; every line ends with a ratio against a peer measured in the same run."""

@@ -60,8 +60,11 @@ CUTOFF_NODES, CUTOFF_FIRST, CUTOFF_RATIO, CUTOFF_PAST = 16, 0.1, 1.6, 1e-6
 #: the outermost nodes (the simulator needs |theta_i| < pi/2)
 THETA_MAX = 0.999 * 0.5 * math.pi
 #: paths per incidence node (relative error of a lobe holding a fraction f of the power:
-#: sqrt((1 - f) / (f RAYS_PER_NODE)): 0.34 % at f = 0.3, 1.2 % at f = 0.03)
-RAYS_PER_NODE = 200_000
+#: sqrt((1 - f) / (f RAYS_PER_NODE)), 0.48 % at f = 0.3, 1.7 % at f = 0.03, where the path weights
+#: are tame; rough fibers' multi-bounce lobes have rare heavy-weight paths, docs/fiberlab2026.md §1.1).
+#: The complete table (64-80 nodes, one wavefront) then builds in 0.3-0.7 s of CPU for tilted or
+#: rough fibers (scripts/fiberlab2026_table.py)
+RAYS_PER_NODE = 100_000
 #: seed of node k: ENERGY_SEED + k (the table is a fixed, reproducible function of the material)
 ENERGY_SEED = 2026
 #: theta_o bins of the node simulations' lobe profiles (0.0044 rad)

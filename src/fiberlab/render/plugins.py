@@ -5,8 +5,8 @@
 .. rubric:: ``fiberlab_deon2011`` — d'Eon et al. 2011 (the separable baseline)
 .. rubric:: ``fiberlab_huang2022`` — Huang, Hullin & Hanika 2022 (microfacet-based, docs/huang2022.md)
 .. rubric:: ``fiberlab_fiberlab2026`` — nonsep's lobe shapes with the simulator's lobe energies
-   (docs/fiberlab2026.md; building a material simulates its energy table: 80 small simulations,
-   tens of seconds on a loaded machine)
+   (docs/fiberlab2026.md; building a material simulates its energy table: 64-80 incidences in one
+   wavefront, under a second of CPU for tilted or rough fibers, a few seconds for smooth untilted ones)
 
 =================  ===========  ==============================================================
 Parameter          Type         Description

@@ -29,6 +29,10 @@ survivors are compacted inside the same kernel (dr.scatter_inc) and continue in 
 rare long paths do not hold whole SIMD groups back.
 
 Outputs per path (in ray order): its tally slot (histogram bin or loss cause), weight and L.
+
+A batch may hold several incidences (one θi and seed per incidence, equal path counts): only the
+entry direction and the random state of a path depend on its incidence, so every path is traced
+exactly as in a batch of its incidence alone, and all of them share each pass's kernel launch.
 """
 from __future__ import annotations
 

@@ -407,8 +407,65 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
             "grid_metrics_minutes": grid_s / 60, "ratio": ratio, "workers": workers}
 
 
+#: the materials of ``bench table``: ``bench eval``'s default hair (tilted, rough: the typical case) and
+#: a smooth untilted fiber (the slow end: its trapped paths bounce up to the tracer's cap)
+TABLE_MATERIALS = (dict(beta=0.3, alpha_deg=2.0, mu_a=(0.5447, 0.9061, 1.781)),
+                   dict(beta=0.02, alpha_deg=0.0, mu_a=(0.0,)))
+
+
+def bench_table(rays: int, out, repeats: int = 3) -> dict:
+    """fiberlab2026's complete energy table (SimulatedEnergies: every node in one wavefront of
+    simulate_incidences) vs the same nodes simulated one fl.simulate call each, timed in the same run.
+
+    Both build bit-identical tables (checked here). The per-node loop runs once (tens of seconds at
+    small beta), the wavefront best of ``repeats``; kernels are compiled by a warm-up first."""
+    import resource
+
+    import numpy as np
+
+    from ..fiber import Fiber, deg
+    from ..models.fiberlab2026 import PROFILE_BINS, RAYS_PER_NODE, SimulatedEnergies
+    from ..simulator import simulate
+
+    def cpu() -> float:
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+
+    results = {}
+    for m in TABLE_MATERIALS:
+        fib = Fiber(eta=1.55, beta=m["beta"], alpha=deg(m["alpha_deg"]), mu_a=m["mu_a"])
+        t0 = time.perf_counter()
+        SimulatedEnergies(fib, rays=1000).complete()                   # compile (once per process)
+        SimulatedEnergies(fib, rays=1000).complete()
+        t_compile = time.perf_counter() - t0
+        t_wave = c_wave = float("inf")
+        for _ in range(repeats):
+            t0, c0 = time.perf_counter(), cpu()
+            table = SimulatedEnergies(fib).complete()
+            t, c = time.perf_counter() - t0, cpu() - c0
+            if t < t_wave:
+                t_wave, c_wave = t, c
+        nodes = table.theta.size
+        simulate(fib, 0.3, rays=1000, seed=0, resolution=(2, PROFILE_BINS))       # compile
+        t0, c0 = time.perf_counter(), cpu()
+        same = True
+        for k in range(nodes):
+            ds = simulate(fib, float(table.theta[k]), rays=RAYS_PER_NODE, seed=table.seed + k,
+                          resolution=(2, PROFILE_BINS))
+            same &= bool(np.array_equal(ds["energy"].values, table.energy[:, :, k]))
+        t_loop, c_loop = time.perf_counter() - t0, cpu() - c0
+        label = f"β={m['beta']:g}, α={m['alpha_deg']:+g}°, {len(m['mu_a'])} μa"
+        _print(out, f"table  fiberlab2026 energy table ({label}: {nodes} nodes x {RAYS_PER_NODE} paths, one wavefront): "
+                    f"{t_wave:.2f} s ({c_wave:.2f} s CPU; warm-up with compilation {t_compile:.2f} s)   "
+                    f"per-node fl.simulate loop: {t_loop:.2f} s ({c_loop:.2f} s CPU), identical: {'yes' if same else 'NO'}   "
+                    f"ratio {t_loop / t_wave:.2f}")
+        results[label] = {"wavefront_seconds": t_wave, "loop_seconds": t_loop, "wavefront_cpu": c_wave,
+                          "loop_cpu": c_loop, "nodes": nodes, "identical": same}
+    return results
+
+
 BENCHES = {"simulate": bench_simulate, "eval": bench_eval, "sample": bench_sample, "render": bench_render,
-           "grid": bench_grid}
+           "grid": bench_grid, "table": bench_table}
 #: benchmarks that "all" leaves out (``grid`` takes ~20 min on a loaded 2-core machine)
 NOT_IN_ALL = ("grid",)
 
