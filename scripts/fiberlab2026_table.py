@@ -59,7 +59,8 @@ def main():
         SimulatedEnergies(fl.Fiber(eta=1.55, beta=0.1, alpha=0.03, microfacets=mf), rays=1000).ensure([0, 1])
     print(f"kernel compilation (both distributions, once per process): {time.perf_counter() - t0:.2f} s wall, "
           f"{cpu_seconds() - c0:.2f} s CPU")
-    summary = {n: dict(ok=0, cases=0, worst=0.0, z=0.0, wall=[], cpu=[], se=0.0, moments=0.0) for n in counts}
+    summary = {n: dict(ok=0, cases=0, worst=0.0, z=0.0, wall=[], cpu=[], se=0.0, moments=[], moments_f=[])
+               for n in counts}
     for beta, alpha, mf in materials():
         fib = fl.Fiber(eta=1.55, beta=beta, alpha=fl.deg(alpha), microfacets=mf, mu_a=list(MU_A))
         ref = simulate_incidences(fib, thetas, rays=int(args.ref_rays), seeds=[7000 + k for k in range(len(thetas))],
@@ -94,19 +95,22 @@ def main():
                     if both.any():
                         d_mean = np.abs(a.profile_mean[li] - b.profile_mean[li])[both] / b.profile_std[li][both]
                         d_std = np.abs(a.profile_std[li] / b.profile_std[li] - 1.0)[both]
-                        s["moments"] = max(s["moments"], float(d_mean.max()), float(d_std.max()))
+                        f = b.energy[li].mean(axis=0)[both]
+                        s["moments"] += list(np.maximum(d_mean, d_std))
+                        s["moments_f"] += list(f)
             cells.append(f"N={n:.0e}: {wall:.2f} s ({cpu:.2f} CPU), {int((ratio <= 1).sum())}/{int(held.sum())} ok, "
                          f"worst {ratio.max():.2f}")
         print(f"beta {beta:<6} alpha {alpha:+.0f} {mf:8} ({tables[counts[0]].theta.size} nodes): " + "; ".join(cells), flush=True)
     print()
     print("| paths per node | build, median (max) wall s | CPU s median | lobe energies within 10 % + 2e-3 | "
-          "worst |diff| / tol | max |table - first table| / sigma | TT, TRT theta_o moments vs first table | "
-          "max rel. stderr (f >= 0.03) |")
+          "worst |diff| / tol | max |table - first table| / sigma | TT, TRT theta_o moments vs first table: "
+          "median, max (max where f >= 0.01) | max rel. stderr (f >= 0.03) |")
     print("|---|---|---|---|---|---|---|---|")
     for n in counts:
         s = summary[n]
         z = "—" if n == counts[0] else f"{s['z']:.2f}"
-        mom = "—" if n == counts[0] else f"{s['moments']:.3f}"
+        m, f = np.asarray(s["moments"]), np.asarray(s["moments_f"])
+        mom = "—" if n == counts[0] else f"{np.median(m):.3f}, {m.max():.3f} ({m[f >= 0.01].max():.3f})"
         print(f"| {n:.0e} | {np.median(s['wall']):.2f} ({max(s['wall']):.2f}) | {np.median(s['cpu']):.2f} | "
               f"{s['ok']} / {s['cases']} | {s['worst']:.2f} | {z} | {mom} | {100 * s['se']:.2f} % |")
 
