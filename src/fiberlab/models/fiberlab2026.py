@@ -62,8 +62,8 @@ THETA_MAX = 0.999 * 0.5 * math.pi
 #: paths per incidence node (relative error of a lobe holding a fraction f of the power:
 #: sqrt((1 - f) / (f RAYS_PER_NODE)), 0.48 % at f = 0.3, 1.7 % at f = 0.03, where the path weights
 #: are tame; rough fibers' multi-bounce lobes have rare heavy-weight paths, docs/fiberlab2026.md §1.1).
-#: The complete table (64-80 nodes, one wavefront) then builds in 0.3-0.7 s of CPU for tilted or
-#: rough fibers (scripts/fiberlab2026_table.py)
+#: The complete table (64-80 nodes, one wavefront) then builds in 0.5-1.0 s of CPU for tilted or
+#: rough fibers, 1.2-2.3 s for smooth untilted ones (scripts/fiberlab2026_table.py)
 RAYS_PER_NODE = 100_000
 #: seed of node k: ENERGY_SEED + k (the table is a fixed, reproducible function of the material)
 ENERGY_SEED = 2026
