@@ -104,9 +104,10 @@ def energy_nodes(alpha: float = 0.0) -> np.ndarray:
 
 
 class SimulatedEnergies:
-    """E_p(theta_i) per lobe and channel, measured by :func:`fiberlab.simulator.simulate` at
-    :func:`energy_nodes` (RAYS_PER_NODE paths each, seed ENERGY_SEED + node index), linear in theta_i
-    between nodes.
+    """E_p(theta_i) per lobe and channel, measured by the simulator at :func:`energy_nodes`
+    (RAYS_PER_NODE paths each, seed ENERGY_SEED + node index; the nodes of one request in one
+    wavefront of :func:`fiberlab.simulator.simulate_incidences`, each bit-identical to its own
+    :func:`fiberlab.simulator.simulate`), linear in theta_i between nodes.
 
     Nodes are simulated on first use: :meth:`at` simulates the (at most two) nodes around each
     incidence it is asked for -- an image at one theta_i costs two small simulations -- and
