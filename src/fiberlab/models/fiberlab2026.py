@@ -44,7 +44,7 @@ from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.longitudinal_moments import geometry_from_moments
 from ..lobes.azimuthal import attenuation, azimuthal_scattering_sum, azimuthal_variance, smooth_reflection_azimuth
 from ..special import TINY_DENOMINATOR, gauss_legendre
-from ..simulator import simulate
+from ..simulator import simulate_incidences
 from ..frame import angles
 from .base import sum_lobes
 from .nonseparable import V_MIN, NonSeparable
@@ -60,8 +60,11 @@ CUTOFF_NODES, CUTOFF_FIRST, CUTOFF_RATIO, CUTOFF_PAST = 16, 0.1, 1.6, 1e-6
 #: the outermost nodes (the simulator needs |theta_i| < pi/2)
 THETA_MAX = 0.999 * 0.5 * math.pi
 #: paths per incidence node (relative error of a lobe holding a fraction f of the power:
-#: sqrt((1 - f) / (f RAYS_PER_NODE)): 0.34 % at f = 0.3, 1.2 % at f = 0.03)
-RAYS_PER_NODE = 200_000
+#: sqrt((1 - f) / (f RAYS_PER_NODE)), 0.48 % at f = 0.3, 1.7 % at f = 0.03, where the path weights
+#: are tame; rough fibers' multi-bounce lobes have rare heavy-weight paths, docs/fiberlab2026.md §1.1).
+#: The complete table (64-80 nodes, one wavefront) then builds in 0.5-1.0 s of CPU for tilted or
+#: rough fibers, 1.2-2.3 s for smooth untilted ones (scripts/fiberlab2026_table.py)
+RAYS_PER_NODE = 100_000
 #: seed of node k: ENERGY_SEED + k (the table is a fixed, reproducible function of the material)
 ENERGY_SEED = 2026
 #: theta_o bins of the node simulations' lobe profiles (0.0044 rad)
@@ -101,9 +104,10 @@ def energy_nodes(alpha: float = 0.0) -> np.ndarray:
 
 
 class SimulatedEnergies:
-    """E_p(theta_i) per lobe and channel, measured by :func:`fiberlab.simulator.simulate` at
-    :func:`energy_nodes` (RAYS_PER_NODE paths each, seed ENERGY_SEED + node index), linear in theta_i
-    between nodes.
+    """E_p(theta_i) per lobe and channel, measured by the simulator at :func:`energy_nodes`
+    (RAYS_PER_NODE paths each, seed ENERGY_SEED + node index; the nodes of one request in one
+    wavefront of :func:`fiberlab.simulator.simulate_incidences`, each bit-identical to its own
+    :func:`fiberlab.simulator.simulate`), linear in theta_i between nodes.
 
     Nodes are simulated on first use: :meth:`at` simulates the (at most two) nodes around each
     incidence it is asked for -- an image at one theta_i costs two small simulations -- and
@@ -132,29 +136,39 @@ class SimulatedEnergies:
         self._lock = threading.Lock()
 
     def ensure(self, nodes) -> None:
-        """Simulate the nodes (indices) not simulated yet."""
+        """Simulate the nodes (indices) not simulated yet, all in one wavefront
+        (:func:`fiberlab.simulator.simulate_incidences`: node k's numbers are those of
+        ``fl.simulate`` at theta[k] with seed + k, bit for bit, whichever nodes share the call)."""
         with self._lock:
-            for k in sorted(set(int(i) for i in nodes)):
-                if not np.isnan(self.loss[0, k]):
-                    continue
-                t0 = time.perf_counter()
-                ds = simulate(self.fiber, float(self.theta[k]), rays=self.rays, seed=self.seed + k,
-                              resolution=(2, PROFILE_BINS), backend=self.backend)
-                self.energy[:, :, k] = ds["energy"].values
-                g = LatLong(2, PROFILE_BINS)
-                prof = (ds["S"].sel(lobe=list(LOBES)).values * g.solid_angle[None, None, :, None]).sum(axis=-1)
-                tot = prof.sum(axis=-1, keepdims=True)                       # (lobe, channel, 1)
-                p = (np.where(tot > 0, prof / np.maximum(tot, 1e-300), 0.0)).mean(axis=1)   # (lobe, theta)
-                for li in range(len(LOBES)):
-                    if np.mean(self.energy[li, :, k]) >= PROFILE_MIN_ENERGY and p[li].sum() > 0:
-                        w = p[li] / p[li].sum()
-                        m = float((w * g.theta).sum())
-                        var = float((w * (g.theta - m) ** 2).sum()) - (math.pi / PROFILE_BINS) ** 2 / 12.0
-                        self.profile_mean[li, k] = m
-                        self.profile_std[li, k] = math.sqrt(max(var, (0.1 * math.pi / PROFILE_BINS) ** 2))
-                self.stderr[:, :, k] = ds["energy_stderr"].values
-                self.loss[:, k] = ds["loss"].values
-                self.seconds += time.perf_counter() - t0
+            todo = [k for k in sorted(set(int(i) for i in nodes)) if np.isnan(self.loss[0, k])]
+            if not todo:
+                return
+            t0 = time.perf_counter()
+            ds = simulate_incidences(self.fiber, [float(self.theta[k]) for k in todo], rays=self.rays,
+                                     seeds=[self.seed + k for k in todo], resolution=(2, PROFILE_BINS),
+                                     backend=self.backend)
+            energy, stderr, loss = ds["energy"].values, ds["energy_stderr"].values, ds["loss"].values
+            S = ds["S"].values                                       # (node, lobe, channel, theta, phi)
+            for j, k in enumerate(todo):
+                self.energy[:, :, k] = energy[j]
+                self._profile_moments(k, S[j])
+                self.stderr[:, :, k] = stderr[j]
+                self.loss[:, k] = loss[j]
+            self.seconds += time.perf_counter() - t0
+
+    def _profile_moments(self, k: int, S: np.ndarray) -> None:
+        """profile_mean / profile_std of node k from its (lobe, channel, theta_o, phi) image."""
+        g = LatLong(2, PROFILE_BINS)
+        prof = (S * g.solid_angle[None, None, :, None]).sum(axis=-1)
+        tot = prof.sum(axis=-1, keepdims=True)                       # (lobe, channel, 1)
+        p = (np.where(tot > 0, prof / np.maximum(tot, 1e-300), 0.0)).mean(axis=1)   # (lobe, theta)
+        for li in range(len(LOBES)):
+            if np.mean(self.energy[li, :, k]) >= PROFILE_MIN_ENERGY and p[li].sum() > 0:
+                w = p[li] / p[li].sum()
+                m = float((w * g.theta).sum())
+                var = float((w * (g.theta - m) ** 2).sum()) - (math.pi / PROFILE_BINS) ** 2 / 12.0
+                self.profile_mean[li, k] = m
+                self.profile_std[li, k] = math.sqrt(max(var, (0.1 * math.pi / PROFILE_BINS) ** 2))
 
     def profile_at(self, theta_i, lobe: int):
         """(mean, std) of theta_o of ``lobe`` at incidences theta_i (numpy, linear between nodes; NaN
