@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import drjit as dr
 import numpy as np
 
+from ..grid import LatLong, bin_index
 from ..microfacets import sample_slope, smith_g1
 from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR
@@ -371,12 +372,9 @@ class Paths(tuple):
 def tally_slot(mod, lay: Layout, outcome, dx, dy, dz):
     """Histogram bin (lobe-major, then theta_o, then phi) of escaped paths; loss slot otherwise."""
     UInt32 = mod.UInt32
-    theta_o = dr.asin(dr.clip(dx, -1.0, 1.0))
-    phi = dr.atan2(dz, dy)
-    i_t = UInt32(dr.clip(dr.floor((theta_o * dr.inv_pi + 0.5) * lay.n_theta), 0, lay.n_theta - 1))
-    i_p = UInt32(dr.clip(dr.floor((phi * dr.inv_two_pi + 0.5) * lay.n_phi), 0, lay.n_phi - 1))
+    bin_ = bin_index((dx, dy, dz), LatLong(lay.n_phi, lay.n_theta), UInt32)
     escaped = outcome < lay.n_lobes
-    return dr.select(escaped, (outcome * lay.n_theta + i_t) * lay.n_phi + i_p,
+    return dr.select(escaped, outcome * (lay.n_theta * lay.n_phi) + bin_,
                      UInt32(lay.n_bins) + (outcome - lay.n_lobes))
 
 

@@ -444,9 +444,8 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     _print(out, f"grid  metrics on the {len(common)} reference traces ({len(point_models)} models): bins "
                 f"{sum(t_ref_bins.values()):.1f} s, points {sum(t_points.values()):.1f} s   ratio {ratio:.2f}")
     total = sum(per_model.values())
-    _print(out, "grid  where the metrics' time goes (wall, summed over the sample): "
-                + ", ".join(f"{m} {100 * s / total:.0f} %" for m, s in sorted(per_model.items(), key=lambda x: -x[1]))
-                + f"; the rest (error measures) {100 * max(0.0, 1 - total / sum(t_bins.values())):.0f} % of the CPU")
+    _print(out, "grid  where the models' image time goes (wall, summed over the sample): "
+                + ", ".join(f"{m} {100 * s / total:.0f} %" for m, s in sorted(per_model.items(), key=lambda x: -x[1])))
     tables = sum(t_table.values())
     metrics_s = (GRID_TRACES_PER_MATERIAL * sum(t_bins.values()) + workers * tables) / workers
     sims_s = GRID_TRACES_PER_MATERIAL * sum(t_sim.values()) / workers
