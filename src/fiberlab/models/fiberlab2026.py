@@ -43,6 +43,7 @@ from ..grid import LOBES, LatLong
 from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.longitudinal_moments import geometry_from_moments
 from ..lobes.azimuthal import attenuation, azimuthal_scattering_sum, azimuthal_variance, smooth_reflection_azimuth
+from ..lobes.rough_reflection import rough_reflection, rough_reflection_energy
 from ..special import TINY_DENOMINATOR, gauss_legendre
 from ..simulator import simulate
 from ..frame import angles
@@ -50,7 +51,8 @@ from .base import sum_lobes
 from .nonseparable import V_MIN, NonSeparable
 
 __all__ = ["FiberLab2026", "SimulatedEnergies", "energy_nodes", "CORE_STEP", "CORE_EDGE", "GRAZING_STEPS", "CUTOFF_NODES", "RAYS_PER_NODE",
-           "DENSE_NODES", "ENERGY_SEED", "SAMPLED_ORDERS", "THETA_MAX", "FITTED_GEOMETRY", "TT_FIT_RAMP", "simulated_energies"]
+           "DENSE_NODES", "ENERGY_SEED", "SAMPLED_ORDERS", "THETA_MAX", "FITTED_GEOMETRY", "TT_FIT_RAMP", "R_NODES",
+           "simulated_energies"]
 
 #: node spacing of the energy table for |theta_i| < CORE_EDGE, and steps from there to THETA_MAX
 CORE_STEP, CORE_EDGE, GRAZING_STEPS = 0.12, 0.96, 24
@@ -73,6 +75,9 @@ PROFILE_MIN_ENERGY = 1e-3
 #: geometry (which is better at moderate incidence) linearly in |theta_i| over TT_FIT_RAMP
 FITTED_GEOMETRY = (1, 2)
 TT_FIT_RAMP = (0.8, 1.0)
+#: Gauss-Legendre nodes of the derived R lobe (:func:`~fiberlab.lobes.rough_reflection.rough_reflection`;
+#: node count against error measured in docs/fiberlab2026.md §2.5)
+R_NODES = 4
 #: explicit orders of the sampler's proposal (and of the azimuthal table)
 SAMPLED_ORDERS = 4
 #: nodes of the uniform theta_i table the kernels read (E_p / int N_p, linear between nodes)
@@ -211,6 +216,7 @@ class FiberLab2026(NonSeparable):
         self._weight_arrays = {}
         self._geometry_tables = None
         self._geometry_arrays = {}
+        self.r_nodes = R_NODES
 
     def describe(self) -> dict:
         return {"energy_nodes": int(self.energies_table.theta.size), "rays_per_node": RAYS_PER_NODE, "n_nodes": self.n_nodes}
@@ -454,13 +460,27 @@ class FiberLab2026(NonSeparable):
             return self.longitudinal(p, theta_i, theta_o, phi)
         W = self.weights_at(theta_i) if weights is None else [[float(w) for w in row] for row in weights]
         N = self.azimuthal_profiles(theta_i, phi) if profiles is None else profiles
-        out = {}
-        for p, name in enumerate(("R", "TT", "TRT", "TRRT")):
+        out = {"R": [self.reflection(theta_i, theta_o, phi)] * len(self.fiber.mu_a)}
+        for p, name in enumerate(("TT", "TRT", "TRRT"), start=1):
             m = M(p)
             out[name] = [m * (n * w) for n, w in zip(N[p], W[p])]
         m_rest = M(4)
         out["rest"] = [m_rest * w for w in W[4]]
         return out
+
+    def reflection(self, theta_i, theta_o, phi):
+        """S_R: single reflection from the rough, tilted-scale surface integrated over the offset h
+        (:func:`~fiberlab.lobes.rough_reflection.rough_reflection`, R_NODES nodes), the simulator's R
+        lobe in shape and energy (the same for every absorption channel)."""
+        f = self.fiber
+        return rough_reflection(theta_i, theta_o, phi, f.eta, f.beta, f.alpha, f.microfacets, self.r_nodes)
+
+    def reflection_energy(self, theta_i: float) -> float:
+        """int S_R dw at one incidence, integrated over the tracer's own variables (offset h and
+        facet slopes; :func:`~fiberlab.lobes.rough_reflection.rough_reflection_energy`, float64):
+        the R lobe's energy, the simulator's to its noise (docs/fiberlab2026.md §2.5)."""
+        f = self.fiber
+        return rough_reflection_energy(self.mod.Float64, float(theta_i), f.eta, f.beta, f.alpha, f.microfacets)
 
     def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
         out = self.lobes_2026(theta_i, theta_o, phi)
