@@ -1,6 +1,9 @@
 """fiberlab2026 (docs/fiberlab2026.md): lobe energies from the simulator, nonsep's shapes.
 
-Claims: every lobe integrates to its tabulated energy (image and eval); the white furnace is the
+Claims: R is the simulator's single reflection: the R_NODES peak rule equals a dense quadrature of
+the same integral, its energy the simulator's R energy and its image the simulator's R image to
+the Monte Carlo noise (nonsep's R is not: the control); every other lobe integrates to its
+tabulated energy (image and eval); the white furnace is the
 simulator's escaping power and never above 1; the lobe energies agree with an independent
 simulation (other seeds, incidences between the table's nodes) within the issue's 10 % + 2e-3,
 in the tilt-trapping and grazing regions too, where nonsep does not (the control); the table is a
@@ -16,7 +19,8 @@ import pytest
 
 from fiberlab.errors import FiberlabError
 from fiberlab.grid import LOBES
-from fiberlab.models.fiberlab2026 import RAYS_PER_NODE, energy_nodes
+from fiberlab.lobes.rough_reflection import rough_reflection, rough_reflection_reference
+from fiberlab.models.fiberlab2026 import R_NODES, RAYS_PER_NODE, energy_nodes
 
 from sampling_harness import chi2_check, quadrature_integral, weight_moments
 
@@ -47,13 +51,18 @@ def test_bad_input_is_a_fiberlab_error():
 @pytest.mark.parametrize("beta,alpha_deg,theta_i", [(0.3, 0.0, 1.0), pytest.param(0.04, 2.0, 1.25, marks=pytest.mark.slow),
                                                     pytest.param(0.06, -4.0, 1.45, marks=pytest.mark.slow)])
 def test_image_lobes_integrate_to_the_tabulated_energies(beta, alpha_deg, theta_i):
-    """int S_p dw = E_p(theta_i) per lobe and channel: M is a normalised density in theta_o and n_p
-    integrates to 1 in phi; the only error is the image's quadrature (0.2 % at 400 x 200, 3^2)."""
+    """int S_p dw = E_p(theta_i) per lobe and channel for TT .. rest: M is a normalised density in
+    theta_o and n_p integrates to 1 in phi; the only error is the image's quadrature (0.2 % at
+    400 x 200, 3^2). R is derived: its integral is the exact R energy (reflection_energy) to the
+    R_NODES rule's own error, -0.4 .. -2.1 % measured (docs/fiberlab2026.md §2.5), same in every channel."""
     m = _model(beta, alpha_deg, (0.0, 0.5))
     img = m.image(theta_i, resolution=(400, 200), supersample=3)
     E = m.energies_table.at(theta_i)[:, :, 0]
     got = img["energy"].sel(lobe=list(LOBES)).values
-    assert np.all(np.abs(got - E) <= 2e-3 * E + 1e-6), (got, E)
+    assert np.all(np.abs(got[1:] - E[1:]) <= 2e-3 * E[1:] + 1e-6), (got, E)
+    e_r = m.reflection_energy(theta_i)
+    assert got[0, 0] == got[0, 1]
+    assert -0.025 * e_r <= got[0, 0] - e_r <= 2e-3 * e_r, (got[0], e_r)
 
 
 @pytest.mark.slow
@@ -186,16 +195,89 @@ def test_sampled_white_furnace_is_the_integral_of_S():
 
 def test_the_suites_image_path_is_the_models_own_image():
     """The suite's metrics call image_bins; for fiberlab2026 it must be its image (with the simulated
-    energies), not the d'Eon family's binned path it inherits through nonsep. Negative control: that
-    binned path gives nonsep's R energy, far from the simulated one at grazing incidence."""
+    energies and the derived R), not the d'Eon family's binned path it inherits through nonsep.
+    Negative control: that binned path gives nonsep's R energy, far from the derived one (the
+    simulator's) at grazing incidence."""
     from fiberlab.models.deon2011 import DEon2011
 
     model = fl.models.get("fiberlab2026", fl.Fiber(eta=1.55, beta=0.04, alpha=fl.deg(-2), mu_a=[0.25]))
     ours = model.image_bins(1.5, resolution=(400, 100), supersample=3)
     assert np.array_equal(ours["S"].values, model.image(1.5, resolution=(400, 100), supersample=3)["S"].values)
-    table = model.energies_table.at(1.5)[0, 0, 0]                # R energy, the simulated one
+    table = model.reflection_energy(1.5)                         # R energy, the derived one
     inherited = DEon2011.image_bins(model, 1.5, resolution=(400, 100), supersample=3)
     r_ours = float(ours["energy"].sel(lobe="R").isel(mu_a=0))
     r_inherited = float(inherited["energy"].sel(lobe="R").isel(mu_a=0))
     assert abs(r_ours - table) < 0.02 * table
     assert abs(r_inherited - table) > 0.2 * table
+
+
+# -- the derived R lobe (docs/fiberlab2026.md §2.5) -------------------------------------------------
+
+#: (eta, beta, alpha_deg, theta_i, microfacets): broad and narrow, tilted both ways, both distributions
+R_CASES = [(1.55, 0.3, 4.0, 1.0, "beckmann"), (1.55, 0.04, -2.0, 0.5, "beckmann"), (1.165, 0.02, -2.0, 0.75, "beckmann"),
+           (1.55, 0.1, 2.0, 1.2, "ggx")]
+
+
+def _grid(n_theta=100, n_phi=200):
+    th = -0.5 * math.pi + (np.arange(n_theta) + 0.5) * math.pi / n_theta
+    ph = -math.pi + (np.arange(n_phi) + 0.5) * 2 * math.pi / n_phi
+    return np.meshgrid(th, ph, indexing="ij")
+
+
+@pytest.mark.parametrize("eta,beta,alpha_deg,theta_i,dist", R_CASES)
+def test_derived_r_peak_rule_equals_a_dense_quadrature(eta, beta, alpha_deg, theta_i, dist):
+    """The R_NODES-node rule centred on the half vector's peak reproduces the 1024-step midpoint rule
+    of the same integral over the arc (float64) within 3 % relative L1 over the sphere (measured
+    0.5 - 2.2 %, §2.5); negative control: an equal-step rule with R_NODES nodes misses the peak
+    (> 10 %) wherever the lobe is narrow."""
+    T, P = _grid()
+    fib = _fiber(beta, alpha_deg, eta=eta)
+    m = fl.models.get("fiberlab2026", fl.Fiber(eta=eta, beta=beta, alpha=fib.alpha, mu_a=[0.0], microfacets=dist))
+    F, F64 = m.Float, m.mod.Float64
+    args = (eta, beta, fib.alpha, dist)
+    ti = np.full(T.size, theta_i)
+    ref = np.asarray(rough_reflection_reference(F64(ti), F64(T.ravel()), F64(P.ravel()), *args, nodes=1024))
+    got = np.asarray(m.reflection(F(ti), F(T.ravel()), F(P.ravel())), dtype=np.float64)
+    w = np.cos(T.ravel())
+    l1 = lambda a: float((np.abs(a - ref) * w).sum() / (ref * w).sum())        # noqa: E731
+    assert np.all(np.isfinite(got)) and np.all(got >= 0.0)
+    assert l1(got) <= 0.03, l1(got)
+    assert np.asarray(rough_reflection(F(ti), F(T.ravel()), F(P.ravel()), *args, nodes=R_NODES) == m.reflection(
+        F(ti), F(T.ravel()), F(P.ravel()))).all()
+    if beta <= 0.04:
+        coarse = np.asarray(rough_reflection_reference(F64(ti), F64(T.ravel()), F64(P.ravel()), *args, nodes=R_NODES))
+        assert l1(coarse) > 0.1, l1(coarse)
+
+
+@pytest.mark.parametrize("eta,beta,alpha_deg,theta_i,dist", R_CASES + [(1.55, 0.3, -4.0, 1.5, "beckmann")])
+def test_derived_r_energy_is_the_simulators(eta, beta, alpha_deg, theta_i, dist):
+    """The R energy integrated over the tracer's own variables (offset, facet slopes) is the
+    simulator's R energy within 4 standard errors + 0.2 % (quadrature), also 1 mrad before the
+    back-facing cutoff of alpha = -4 deg: it is the same physics, with no fitted number."""
+    fib = fl.Fiber(eta=eta, beta=beta, alpha=math.radians(alpha_deg), mu_a=[0.0], microfacets=dist)
+    m = fl.models.get("fiberlab2026", fib)
+    sim = fl.simulate(fib, theta_i, rays=1_000_000, seed=2718, resolution=(4, 2))
+    e_sim = float(sim["energy"].sel(lobe="R").values[0])
+    se = float(sim["energy_stderr"].sel(lobe="R").values[0])
+    e = m.reflection_energy(theta_i)
+    assert abs(e - e_sim) <= 4 * se + 2e-3 * e_sim, (e, e_sim, se)
+
+
+def test_derived_r_image_is_the_simulators_to_the_noise_and_nonseps_is_not():
+    """Relative L1 of the R image against the mean of two independent simulations (1.5e6 paths each)
+    is at most 0.6 x the two halves' own L1 + 0.03 (an exact model scores 0.5 x: the mean's noise;
+    0.03 for the rule and the image quadrature). Negative control: nonsep's R (the paper's cone and
+    width, no azimuthal roughness) fails the same bound."""
+    fib = _fiber(0.15, 0.0)
+    theta_i, res, k = 1.0, (400, 100), 3
+    a = fl.simulate(fib, theta_i, rays=1_500_000, seed=31, resolution=res)["S"].sel(lobe="R").values[0]
+    b = fl.simulate(fib, theta_i, rays=1_500_000, seed=32, resolution=res)["S"].sel(lobe="R").values[0]
+    ref = 0.5 * (a + b)
+    w = fl.grid.LatLong(*res).solid_angle[:, None]
+    l1 = lambda x, y: float((np.abs(x - y) * w).sum() / (y * w).sum())        # noqa: E731
+    floor = l1(a, b)
+    bound = 0.6 * floor + 0.03
+    ours = fl.models.get("fiberlab2026", fib).image(theta_i, resolution=res, supersample=k)["S"].sel(lobe="R").values[0]
+    theirs = fl.models.get("nonsep", fib).image(theta_i, resolution=res, supersample=k)["S"].sel(lobe="R").values[0]
+    assert l1(ours, ref) <= bound, (l1(ours, ref), floor)
+    assert l1(theirs, ref) > bound, (l1(theirs, ref), floor)
