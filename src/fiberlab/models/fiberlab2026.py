@@ -51,7 +51,7 @@ from .base import sum_lobes
 from .nonseparable import V_MIN, NonSeparable
 
 __all__ = ["FiberLab2026", "SimulatedEnergies", "energy_nodes", "CORE_STEP", "CORE_EDGE", "GRAZING_STEPS", "CUTOFF_NODES", "RAYS_PER_NODE",
-           "DENSE_NODES", "ENERGY_SEED", "SAMPLED_ORDERS", "THETA_MAX", "FITTED_GEOMETRY", "TT_FIT_RAMP", "R_NODES",
+           "DENSE_NODES", "ENERGY_SEED", "SAMPLED_ORDERS", "THETA_MAX", "FITTED_GEOMETRY", "TT_FIT_RAMP", "R_NODES", "R_IMAGE_PER_BETA", "R_IMAGE_MAX_SUB",
            "simulated_energies"]
 
 #: node spacing of the energy table for |theta_i| < CORE_EDGE, and steps from there to THETA_MAX
@@ -78,6 +78,10 @@ TT_FIT_RAMP = (0.8, 1.0)
 #: Gauss-Legendre nodes of the derived R lobe (:func:`~fiberlab.lobes.rough_reflection.rough_reflection`;
 #: node count against error measured in docs/fiberlab2026.md §2.5)
 R_NODES = 4
+#: theta_o sub-samples per image bin for the R lobe: R_IMAGE_PER_BETA per beta of theta_o (its width is
+#: ~2 beta: point samples spaced wider alias on the narrow cone), at least the image's own, at most
+#: R_IMAGE_MAX_SUB (measured in docs/fiberlab2026.md §2.5)
+R_IMAGE_PER_BETA, R_IMAGE_MAX_SUB = 4.0, 32
 #: explicit orders of the sampler's proposal (and of the azimuthal table)
 SAMPLED_ORDERS = 4
 #: nodes of the uniform theta_i table the kernels read (E_p / int N_p, linear between nodes)
@@ -516,7 +520,28 @@ class FiberLab2026(NonSeparable):
             geometry[p] = (float(cone[0]), float(v[0]))
         vals = self.lobes_2026(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()), weights=W,
                                profiles=profiles, geometry=geometry)
-        return self.image_from_values(vals, g, k, theta_i)
+        del vals["R"]                                           # R: its own, finer theta_o sub-samples
+        ds = self.image_from_values(vals, g, k, theta_i)
+        ds["S"].loc[{"lobe": "R"}] = self.reflection_image(theta_i, resolution, k)[None]
+        return ds
+
+    def reflection_image(self, theta_i: float, resolution, supersample: int) -> np.ndarray:
+        """Bin averages (n_theta, n_phi) of S_R on the image grid: ``supersample`` points per bin in phi
+        and, in sin theta_o, enough that they are spaced at most 1 / R_IMAGE_PER_BETA beta in theta_o
+        (at most R_IMAGE_MAX_SUB per bin): the R lobe is a cone ~2 beta wide, narrower than a bin at
+        small beta, and coarser point samples alias on it."""
+        n_phi, n_theta = int(resolution[0]), int(resolution[1])
+        k = max(1, int(supersample))
+        k_t = int(min(R_IMAGE_MAX_SUB, max(k, math.ceil(R_IMAGE_PER_BETA * (math.pi / n_theta) / self.fiber.beta))))
+        theta_i, g, th, _ = self._image_grid(theta_i, resolution, k_t)
+        _, _, _, ph = self._image_grid(theta_i, resolution, k)
+        shape = (n_theta, n_phi, k_t, k)
+        TH = np.broadcast_to(th[:, None, :, None], shape)
+        PH = np.broadcast_to(ph[None, :, None, :], shape)
+        F = self.Float
+        r = self.reflection(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()))
+        r = dr.block_sum(r, k_t * k) * (1.0 / (k_t * k))
+        return np.asarray(r, dtype=np.float64).reshape(n_theta, n_phi)
 
     def eval(self, wi, wo) -> list:
         ti, pi_ = angles(wi[0], wi[1], wi[2])
