@@ -44,20 +44,28 @@ DEFAULT_NODES = 4
 PEAK_WIDTH_SCALE = 1.5
 
 
-def _half_width(tan_alpha, theta):
+def _half_width(tan_alpha, sin_t, cos_t):
     """a(theta) = min(pi/2, acos(-tan alpha tan theta)): the half-width of the arc of g where the
     tilted scale faces a direction of inclination theta (0 where it faces it nowhere)."""
-    x = dr.clip(-tan_alpha * dr.tan(theta), -1.0, 1.0)
-    return dr.minimum(dr.acos(x), 0.5 * math.pi)
+    if tan_alpha == 0.0:
+        return 0.5 * math.pi + 0.0 * sin_t
+    x = dr.clip(-tan_alpha * sin_t / dr.maximum(cos_t, TINY_DENOMINATOR), 0.0, 1.0)
+    return dr.acos(x)
+
+
+def _arc(sin_ti, cos_ti, sin_to, cos_to, phi, alpha: float):
+    t = math.tan(alpha)
+    a = _half_width(t, sin_ti, cos_ti)
+    b = _half_width(t, sin_to, cos_to)
+    return dr.maximum(-a, phi - b), dr.minimum(a, phi + b)
 
 
 def reflection_arc(theta_i, theta_o, phi, alpha: float):
     """(lo, hi) of the arc of g on which a reflection from w_i to w_o is counted (module
     docstring); hi <= lo where there is none. phi in [-pi, pi]."""
-    t = math.tan(alpha)
-    a = _half_width(t, theta_i)
-    b = _half_width(t, theta_o)
-    return dr.maximum(-a, phi - b), dr.minimum(a, phi + b)
+    st_i, ct_i = dr.sincos(theta_i)
+    st_o, ct_o = dr.sincos(theta_o)
+    return _arc(st_i, ct_i, st_o, ct_o, phi, alpha)
 
 
 def rough_reflection(theta_i, theta_o, phi, eta: float, beta: float, alpha: float,
@@ -84,7 +92,7 @@ def rough_reflection(theta_i, theta_o, phi, eta: float, beta: float, alpha: floa
     g_m = dr.atan2(m[2], m[1])
     inv_rho = dr.select(rho > 0.0, 1.0 / dr.maximum(rho, TINY_DENOMINATOR), 0.0)
     c_m, s_m = dr.select(rho > 0.0, m[1] * inv_rho, 1.0), m[2] * inv_rho
-    lo, hi = reflection_arc(theta_i, theta_o, phi, alpha)
+    lo, hi = _arc(st_i, ct_i, st_o, ct_o, phi, alpha)
     valid = hi > lo
     # both ends of the arc lie within pi/2 of g_m (g_m is between 0 and phi, and the arc within pi/2
     # of both), so tau = tan(delta / 2) of delta = g - g_m stays in [-1, 1]
