@@ -281,3 +281,23 @@ def test_derived_r_image_is_the_simulators_to_the_noise_and_nonseps_is_not():
     theirs = fl.models.get("nonsep", fib).image(theta_i, resolution=res, supersample=k)["S"].sel(lobe="R").values[0]
     assert l1(ours, ref) <= bound, (l1(ours, ref), floor)
     assert l1(theirs, ref) > bound, (l1(theirs, ref), floor)
+
+
+def test_eval_with_the_derived_r_is_finite_at_random_and_grazing_directions():
+    """eval (what the plugin calls) stays finite and non-negative on random pairs, at grazing
+    incidence and exit (theta = +-pi/2 within float32), and for w_o = -w_i (the half vector's
+    degenerate pair); R alone is positive around the specular cone. (The material of
+    test_sample_density_is_pdf: one energy table for both.)"""
+    m = _model(0.1, 2.0)
+    F = m.Float
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(2, 3, 100_000))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d[0, :, :1000] = np.array([1.0, 1e-7, 0.0])[:, None]          # grazing incidence along the axis
+    d[1, :, 1000:2000] = -d[0, :, 1000:2000]                       # exact forward, w_o = -w_i
+    wi, wo = [tuple(F(c.astype(np.float32)) for c in x) for x in d]
+    for v in m.eval(wi, wo):
+        v = np.asarray(v)
+        assert np.all(np.isfinite(v)) and np.all(v >= 0.0)
+    r = np.asarray(m.reflection(F(np.full(64, 0.5)), F(np.full(64, -0.5 + 2 * m.fiber.alpha)), F(np.linspace(-3, 3, 64))))
+    assert np.all(r > 0.0)
