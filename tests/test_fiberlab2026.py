@@ -54,7 +54,7 @@ def test_image_lobes_integrate_to_the_tabulated_energies(beta, alpha_deg, theta_
     """int S_p dw = E_p(theta_i) per lobe and channel for TT .. rest: M is a normalised density in
     theta_o and n_p integrates to 1 in phi; the only error is the image's quadrature (0.2 % at
     400 x 200, 3^2). R is derived: its integral is the exact R energy (reflection_energy) to the
-    R_NODES rule's own error, -0.4 .. -2.1 % measured (docs/fiberlab2026.md §2.5), same in every channel."""
+    R_NODES rule's own error, -0.3 .. -2.1 % measured (docs/fiberlab2026.md §2.5), same in every channel."""
     m = _model(beta, alpha_deg, (0.0, 0.5))
     img = m.image(theta_i, resolution=(400, 200), supersample=3)
     E = m.energies_table.at(theta_i)[:, :, 0]
