@@ -17,10 +17,13 @@ a(theta) = min(pi/2, acos(-tan alpha tan theta)), and their intersection is one 
 
 The half vector m is fixed by (w_i, w_o); D(m.n_s(g)) peaks where n_s(g) comes closest to m, at
 the half vector's azimuth g_m, with a width in g of about beta sqrt(cos^3 theta_m0 / (cos theta_h cos alpha))
-(the curvature of tan^2 theta_m there). :func:`rough_reflection` integrates by Gauss-Legendre in
-u = atan((g - g_m) / s) over the clipped interval: nodes dense at the peak, spaced in units of its
-width s, and reaching the far, slowly varying tail with a few nodes (a Cauchy-shaped map: the
-Beckmann and GGX peaks fall faster than it). F(i.m) is constant along the arc.
+(the curvature of tan^2 theta_m there). :func:`rough_reflection` integrates in tau = tan((g - g_m)/2)
+(|tau| <= 1 on the arc), substituted by tau = sigma v / sqrt(1 - v^2) with sigma the peak's width in
+tau times PEAK_WIDTH_SCALE, by Gauss-Legendre in v over the clipped interval: nodes densest at the
+peak, spaced in units of its width, and reaching the far, slowly varying tail with a few nodes
+(node density (1 + delta^2/s^2)^-3/2, heavier-tailed than the Beckmann and GGX peaks). cos and sin
+of g are rational in tau, so a node costs no trigonometric function; F(i.m) is constant along the
+arc.
 """
 from __future__ import annotations
 
