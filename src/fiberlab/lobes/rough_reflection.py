@@ -38,7 +38,7 @@ from ..microfacets import smith_g1
 from .rough_interface import (dot, facet_weight, half_vector_reflection, jacobian_reflection, reflect,
                               sample_facet, scattered_density, shading_frame)
 
-__all__ = ["DEFAULT_NODES", "PEAK_WIDTH_SCALE", "reflection_arc", "rough_reflection", "rough_reflection_reference",
+__all__ = ["DEFAULT_NODES", "PEAK_WIDTH_SCALE", "reflection_arc", "rough_reflection", "rough_reflection_sc", "rough_reflection_reference",
            "rough_reflection_energy"]
 
 #: Gauss-Legendre nodes of the eval path (docs/fiberlab2026.md §2.5: node count vs error)
@@ -80,10 +80,18 @@ def rough_reflection(theta_i, theta_o, phi, eta: float, beta: float, alpha: floa
     Float = type(theta_i) if dr.is_jit_v(theta_i) else type(phi)
     theta_i, theta_o, phi = Float(theta_i), Float(theta_o), Float(phi)
     phi = phi - dr.two_pi * dr.floor((phi + dr.pi) * dr.inv_two_pi)
-    sin_a, cos_a = math.sin(alpha), math.cos(alpha)
     st_i, ct_i = dr.sincos(theta_i)
     st_o, ct_o = dr.sincos(theta_o)
     sp, cp = dr.sincos(phi)
+    return rough_reflection_sc(st_i, ct_i, st_o, ct_o, sp, cp, phi, eta, beta, alpha, distribution, nodes, width_scale)
+
+
+def rough_reflection_sc(st_i, ct_i, st_o, ct_o, sp, cp, phi, eta: float, beta: float, alpha: float,
+                        distribution: str = "beckmann", nodes: int = DEFAULT_NODES,
+                        width_scale: float = PEAK_WIDTH_SCALE):
+    """:func:`rough_reflection` from the sines and cosines of theta_i, theta_o and phi (and phi in
+    [-pi, pi]), as an eval that starts from direction vectors has them without trigonometry."""
+    sin_a, cos_a = math.sin(alpha), math.cos(alpha)
     wi = (st_i, ct_i, 0.0 * st_i)
     wo = (st_o, ct_o * cp, ct_o * sp)
     m = half_vector_reflection(wi, wo)
