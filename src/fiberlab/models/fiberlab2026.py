@@ -528,9 +528,9 @@ class FiberLab2026(NonSeparable):
         vals = self.lobes_2026(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()), weights=W,
                                profiles=profiles, geometry=geometry)
         del vals["R"]                                           # R: its own, finer theta_o sub-samples
-        ds = self.image_from_values(vals, g, k, theta_i)
-        ds["S"].loc[{"lobe": "R"}] = self.reflection_image(theta_i, resolution, k)[None]
-        return ds
+        S = self.image_from_values(vals, g, k, theta_i)["S"].values.copy()
+        S[LOBES.index("R")] = self.reflection_image(theta_i, resolution, k)[None]
+        return self._image_dataset(S, g, theta_i)
 
     def reflection_image(self, theta_i: float, resolution, supersample: int) -> np.ndarray:
         """Bin averages (n_theta, n_phi) of S_R on the image grid: ``supersample`` points per bin in phi
