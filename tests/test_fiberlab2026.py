@@ -68,12 +68,14 @@ def test_image_lobes_integrate_to_the_tabulated_energies(beta, alpha_deg, theta_
 @pytest.mark.slow
 def test_eval_lobes_integrate_to_the_tabulated_energies():
     """The same through eval (the azimuthal table, normalised on its own phi nodes): the sum over
-    lobes of int S dw by an 800 x 800 Gauss-Legendre rule equals sum_p E_p within 0.3 %."""
+    lobes of int S dw by an 800 x 800 Gauss-Legendre rule equals sum_p E_p (TT .. rest) plus the
+    derived R energy within 0.3 %, less at most the R_NODES rule's bias (2.5 % of R)."""
     m = _model(0.1, 2.0)
     for theta_i in (0.3, 1.1):
-        ref = float(m.energies_table.at(theta_i)[:, 0, 0].sum())
+        ref = float(m.energies_table.at(theta_i)[1:, 0, 0].sum())
+        e_r = m.reflection_energy(theta_i)
         got = quadrature_integral(m, theta_i, None, res=(800, 800))[0]
-        assert abs(got - ref) <= 3e-3 * ref, (theta_i, got, ref)
+        assert -3e-3 * (ref + e_r) - 0.025 * e_r <= got - (ref + e_r) <= 3e-3 * (ref + e_r), (theta_i, got, ref, e_r)
 
 
 @pytest.mark.parametrize("beta,alpha_deg", [(0.3, -4.0), pytest.param(0.02, 2.0, marks=pytest.mark.slow),
