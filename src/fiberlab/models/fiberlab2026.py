@@ -48,10 +48,10 @@ from ..grid import LOBES, LatLong
 from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.longitudinal_moments import geometry_from_moments
 from ..lobes.azimuthal import attenuation, azimuthal_scattering_sum, azimuthal_variance, smooth_reflection_azimuth
-from ..lobes.rough_reflection import rough_reflection, rough_reflection_energy, rough_reflection_sc
+from ..lobes.rough_reflection import rough_reflection, rough_reflection_energy
 from ..special import TINY_DENOMINATOR, gauss_legendre
 from ..simulator import simulate
-from ..frame import angles, wrap_pi
+from ..frame import angles
 from .base import sum_lobes
 from .nonseparable import V_MIN, NonSeparable
 
@@ -456,7 +456,7 @@ class FiberLab2026(NonSeparable):
         ``weights``: (lobe, channel) numbers of :meth:`weights_for`, ``profiles``: {p: [n_p per
         channel]} and ``geometry``: {p: (theta_cone, v)} of the fitted lobes where every lane has the
         same theta_i (an image); else all are read from the material's tables. ``reflection``: S_R
-        if already computed (eval's, from the direction vectors)."""
+        if already computed."""
         Float = self.Float
         theta_i, theta_o, phi = Float(theta_i), Float(theta_o), Float(phi)
         fixed = geometry or {}
@@ -553,20 +553,7 @@ class FiberLab2026(NonSeparable):
     def eval(self, wi, wo) -> list:
         ti, pi_ = angles(wi[0], wi[1], wi[2])
         to, po = angles(wo[0], wo[1], wo[2])
-        phi = wrap_pi(po - pi_)
-        # R from the directions' own sines and cosines (no trigonometry): sin theta = w_x, cos theta
-        # = |w_yz|, phi's cosine and sine from the two cross-section projections
-        f = self.fiber
-        ri = dr.sqrt(wi[1] * wi[1] + wi[2] * wi[2])
-        ro = dr.sqrt(wo[1] * wo[1] + wo[2] * wo[2])
-        inv = dr.rcp(dr.maximum(ri * ro, TINY_DENOMINATOR))
-        ni = dr.rsqrt(dr.maximum(wi[0] * wi[0] + ri * ri, TINY_DENOMINATOR))
-        no = dr.rsqrt(dr.maximum(wo[0] * wo[0] + ro * ro, TINY_DENOMINATOR))
-        cp = dr.select(ri * ro > 0.0, (wi[1] * wo[1] + wi[2] * wo[2]) * inv, 1.0)
-        sp = (wi[1] * wo[2] - wi[2] * wo[1]) * inv
-        r = rough_reflection_sc(wi[0] * ni, ri * ni, wo[0] * no, ro * no, sp, cp, phi, f.eta, f.beta, f.alpha,
-                                f.microfacets, self.r_nodes)
-        return sum_lobes(self.lobes_2026(ti, to, po - pi_, reflection=r))
+        return sum_lobes(self.lobes_2026(ti, to, po - pi_))
 
     def eval_with_longitudinals(self, theta_i, theta_o, phi, ms) -> list:
         return sum_lobes(self.lobes_2026(theta_i, theta_o, phi, ms))
