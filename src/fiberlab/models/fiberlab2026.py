@@ -1,30 +1,35 @@
-"""fiberlab2026: the paper's non-separable lobe shapes carrying the simulator's lobe energies.
+"""fiberlab2026: the rough cylinder's own R lobe; the paper's non-separable shapes carrying the
+simulator's lobe energies for the others.
 
-    S_p(theta_i, theta_o, phi) = E_p(theta_i) M_p(theta_o | phi) n_p(phi | theta_i)
+    S_R(w_i, w_o) = 1/2 int D F G1(i) G1(o) / (4 i.n_s) cos g dg      (derived, no fitted number)
+    S_p(theta_i, theta_o, phi) = E_p(theta_i) M_p(theta_o | phi) n_p(phi | theta_i),   p = TT .. rest
 
-* ``E_p(theta_i)`` (fitted): the fraction of the incident power that leaves the fiber in lobe p (R,
-  TT, TRT, TRRT, rest) per absorption channel, measured by the project's simulator on
+* ``S_R``: single reflection from the rough (Beckmann / GGX), tilted-scale surface integrated over
+  the offset h as the simulator traces it (:mod:`fiberlab.lobes.rough_reflection`: R_NODES
+  Gauss-Legendre nodes centred on the half vector's peak along the arc); its energy is the
+  derived integral, the simulator's R energy to the Monte Carlo noise (docs/fiberlab2026.md §2.5).
+* ``E_p(theta_i)`` (fitted): the fraction of the incident power that leaves the fiber in lobe p (TT,
+  TRT, TRRT, rest; the table holds R too, unused by the lobes) per absorption channel, measured by the project's simulator on
   the incidences of :func:`energy_nodes` per material (:class:`SimulatedEnergies`; every channel from the same
   paths) and read linearly in theta_i. It holds what the smooth-fiber attenuation A(p, h) of
   d'Eon 2011 / nonsep misses: Fresnel and transmission averaged over the rough, tilted scales,
   Smith shadowing, and total internal reflection at tilted exits, which sends TT and TRT power into
   higher orders and out as loss (docs/fiberlab2026.md, measured).
 * ``M_p(theta_o | phi)``: d'Eon's longitudinal function, a normalised density in theta_o
-  (int M cos theta_o dtheta_o = 1 at every phi). R (derived): nonsep's, cone and width varying with
-  phi through h (paper §2.3). TRT (fitted): the M whose mean and std of theta_o are those of the
+  (int M cos theta_o dtheta_o = 1 at every phi). TRT (fitted): the M whose mean and std of theta_o are those of the
   node simulations' TRT profile (:mod:`fiberlab.lobes.longitudinal_moments`). TT: nonsep's
   non-separable geometry (paper §2.4, derived) up to |theta_i| = TT_FIT_RAMP[0], the fitted one
   from TT_FIT_RAMP[1] on, cone and std blended linearly between. TRRT d'Eon 2011's; the rest lobe
   d'Eon's order-4 lobe.
-* ``n_p(phi | theta_i)`` (derived shape): nonsep's azimuthal function N_p (R: the smooth
-  1/4 cos(phi/2) F; TT, TRT, TRRT: d'Eon's N_p from the material's AzimuthalTable, or the
+* ``n_p(phi | theta_i)`` (derived shape): nonsep's azimuthal function N_p (TT, TRT, TRRT: d'Eon's N_p from the material's AzimuthalTable, or the
   h-quadrature for an image) at theta_d,p = (mean theta_o,p - theta_i) / 2, the lobe's mean exit
   angle from the node simulations (:meth:`FiberLab2026.profile_theta_d`), divided by its integral
   over phi, so that int n_p dphi = 1; the rest lobe is uniform in phi.
 
-Hence int S_p dw = E_p(theta_i) exactly (up to float32), the white furnace is the simulator's total
+Hence int S_p dw = E_p(theta_i) exactly (up to float32) for p = TT .. rest, R integrates to the
+derived energy (less the R_NODES rule's -0.3 .. -2.1 %), the white furnace is the simulator's total
 escaping power (<= 1), and the lobe energies are the simulator's wherever the table resolves them.
-Sampling is nonsep's explicit sampler (:mod:`fiberlab.sampling.fixed_point`, exact pdf) with the
+Sampling (R drawn from nonsep's R proposal) is nonsep's explicit sampler (:mod:`fiberlab.sampling.fixed_point`, exact pdf) with the
 eval / pdf weight, unbiased for these lobes because the pdf is the density drawn.
 """
 from __future__ import annotations
@@ -43,6 +48,7 @@ from ..grid import LOBES, LatLong
 from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.longitudinal_moments import geometry_from_moments
 from ..lobes.azimuthal import attenuation, azimuthal_scattering_sum, azimuthal_variance, smooth_reflection_azimuth
+from ..lobes.rough_reflection import rough_reflection, rough_reflection_energy
 from ..special import TINY_DENOMINATOR, gauss_legendre
 from ..simulator import simulate_incidences
 from ..frame import angles
@@ -50,7 +56,8 @@ from .base import sum_lobes
 from .nonseparable import V_MIN, NonSeparable
 
 __all__ = ["FiberLab2026", "SimulatedEnergies", "energy_nodes", "CORE_STEP", "CORE_EDGE", "GRAZING_STEPS", "CUTOFF_NODES", "RAYS_PER_NODE",
-           "DENSE_NODES", "ENERGY_SEED", "SAMPLED_ORDERS", "THETA_MAX", "FITTED_GEOMETRY", "TT_FIT_RAMP", "simulated_energies"]
+           "DENSE_NODES", "ENERGY_SEED", "SAMPLED_ORDERS", "THETA_MAX", "FITTED_GEOMETRY", "TT_FIT_RAMP", "R_NODES", "R_IMAGE_PER_BETA", "R_IMAGE_MAX_SUB",
+           "simulated_energies"]
 
 #: node spacing of the energy table for |theta_i| < CORE_EDGE, and steps from there to THETA_MAX
 CORE_STEP, CORE_EDGE, GRAZING_STEPS = 0.12, 0.96, 24
@@ -76,6 +83,13 @@ PROFILE_MIN_ENERGY = 1e-3
 #: geometry (which is better at moderate incidence) linearly in |theta_i| over TT_FIT_RAMP
 FITTED_GEOMETRY = (1, 2)
 TT_FIT_RAMP = (0.8, 1.0)
+#: Gauss-Legendre nodes of the derived R lobe (:func:`~fiberlab.lobes.rough_reflection.rough_reflection`;
+#: node count against error measured in docs/fiberlab2026.md §2.5)
+R_NODES = 4
+#: theta_o sub-samples per image bin for the R lobe: R_IMAGE_PER_BETA per beta of theta_o (its width is
+#: ~2 beta: point samples spaced wider alias on the narrow cone), at least the image's own, at most
+#: R_IMAGE_MAX_SUB (measured in docs/fiberlab2026.md §2.5)
+R_IMAGE_PER_BETA, R_IMAGE_MAX_SUB = 4.0, 32
 #: explicit orders of the sampler's proposal (and of the azimuthal table)
 SAMPLED_ORDERS = 4
 #: nodes of the uniform theta_i table the kernels read (E_p / int N_p, linear between nodes)
@@ -225,6 +239,7 @@ class FiberLab2026(NonSeparable):
         self._weight_arrays = {}
         self._geometry_tables = None
         self._geometry_arrays = {}
+        self.r_nodes = R_NODES
 
     def describe(self) -> dict:
         return {"energy_nodes": int(self.energies_table.theta.size), "rays_per_node": RAYS_PER_NODE, "n_nodes": self.n_nodes}
@@ -450,11 +465,12 @@ class FiberLab2026(NonSeparable):
 
     # -- evaluation ------------------------------------------------------------------------------------
     def lobes_2026(self, theta_i, theta_o, phi, ms=None, weights=None, profiles=None,
-                   geometry=None) -> dict[str, list]:
+                   geometry=None, reflection=None) -> dict[str, list]:
         """{lobe: [S per channel]} (no dr.eval: one kernel); ``ms`` = [M_0 .. M_{P+1}] if known;
         ``weights``: (lobe, channel) numbers of :meth:`weights_for`, ``profiles``: {p: [n_p per
         channel]} and ``geometry``: {p: (theta_cone, v)} of the fitted lobes where every lane has the
-        same theta_i (an image); else all are read from the material's tables."""
+        same theta_i (an image); else all are read from the material's tables. ``reflection``: S_R
+        if already computed."""
         Float = self.Float
         theta_i, theta_o, phi = Float(theta_i), Float(theta_o), Float(phi)
         fixed = geometry or {}
@@ -468,13 +484,28 @@ class FiberLab2026(NonSeparable):
             return self.longitudinal(p, theta_i, theta_o, phi)
         W = self.weights_at(theta_i) if weights is None else [[float(w) for w in row] for row in weights]
         N = self.azimuthal_profiles(theta_i, phi) if profiles is None else profiles
-        out = {}
-        for p, name in enumerate(("R", "TT", "TRT", "TRRT")):
+        r = self.reflection(theta_i, theta_o, phi) if reflection is None else reflection
+        out = {"R": [r] * len(self.fiber.mu_a)}
+        for p, name in enumerate(("TT", "TRT", "TRRT"), start=1):
             m = M(p)
             out[name] = [m * (n * w) for n, w in zip(N[p], W[p])]
         m_rest = M(4)
         out["rest"] = [m_rest * w for w in W[4]]
         return out
+
+    def reflection(self, theta_i, theta_o, phi):
+        """S_R: single reflection from the rough, tilted-scale surface integrated over the offset h
+        (:func:`~fiberlab.lobes.rough_reflection.rough_reflection`, R_NODES nodes), the simulator's R
+        lobe in shape and energy (the same for every absorption channel)."""
+        f = self.fiber
+        return rough_reflection(theta_i, theta_o, phi, f.eta, f.beta, f.alpha, f.microfacets, self.r_nodes)
+
+    def reflection_energy(self, theta_i: float) -> float:
+        """int S_R dw at one incidence, integrated over the tracer's own variables (offset h and
+        facet slopes; :func:`~fiberlab.lobes.rough_reflection.rough_reflection_energy`, float64):
+        the R lobe's energy, the simulator's to its noise (docs/fiberlab2026.md §2.5)."""
+        f = self.fiber
+        return rough_reflection_energy(self.mod.Float64, float(theta_i), f.eta, f.beta, f.alpha, f.microfacets)
 
     def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
         out = self.lobes_2026(theta_i, theta_o, phi)
@@ -510,7 +541,28 @@ class FiberLab2026(NonSeparable):
             geometry[p] = (float(cone[0]), float(v[0]))
         vals = self.lobes_2026(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()), weights=W,
                                profiles=profiles, geometry=geometry)
-        return self.image_from_values(vals, g, k, theta_i)
+        del vals["R"]                                           # R: its own, finer theta_o sub-samples
+        S = self.image_from_values(vals, g, k, theta_i)["S"].values.copy()
+        S[LOBES.index("R")] = self.reflection_image(theta_i, resolution, k)[None]
+        return self._image_dataset(S, g, theta_i)
+
+    def reflection_image(self, theta_i: float, resolution, supersample: int) -> np.ndarray:
+        """Bin averages (n_theta, n_phi) of S_R on the image grid: ``supersample`` points per bin in phi
+        and, in sin theta_o, enough that they are spaced at most 1 / R_IMAGE_PER_BETA beta in theta_o
+        (at most R_IMAGE_MAX_SUB per bin): the R lobe is a cone ~2 beta wide, narrower than a bin at
+        small beta, and coarser point samples alias on it."""
+        n_phi, n_theta = int(resolution[0]), int(resolution[1])
+        k = max(1, int(supersample))
+        k_t = int(min(R_IMAGE_MAX_SUB, max(k, math.ceil(R_IMAGE_PER_BETA * (math.pi / n_theta) / self.fiber.beta))))
+        theta_i, g, th, _ = self._image_grid(theta_i, resolution, k_t)
+        _, _, _, ph = self._image_grid(theta_i, resolution, k)
+        shape = (n_theta, n_phi, k_t, k)
+        TH = np.broadcast_to(th[:, None, :, None], shape)
+        PH = np.broadcast_to(ph[None, :, None, :], shape)
+        F = self.Float
+        r = self.reflection(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()))
+        r = dr.block_sum(r, k_t * k) * (1.0 / (k_t * k))
+        return np.asarray(r, dtype=np.float64).reshape(n_theta, n_phi)
 
     def eval(self, wi, wo) -> list:
         ti, pi_ = angles(wi[0], wi[1], wi[2])
