@@ -51,16 +51,32 @@ def _exponent_and_bessel_argument(v, theta_cone, theta_o, cos_cone=None):
 
 
 def _log_normaliser(v, inv_v):
-    """ln v + ln(1 - e^{-2/v}), the normalisation of ln M.
-
-    float32 arrays: one logarithm of the product v (1 - e^{-2/v}) (1 - e^{-2/v} by expm1, exact
-    for every v); its rounding, ~1 ulp of the product, is an absolute error ~1e-7 in ln M, i.e.
-    float32 rounding of M, at a third of the cost of the separate ln v and log1mexp (whose four
-    transcendental functions dominate M of a lobe with a varying width). Float64 and Python floats
-    keep the separate, cancellation-free terms."""
-    if is_f32_array(v):
-        return dr.log(v * -expm1(-2.0 * inv_v))
+    """ln v + ln(1 - e^{-2/v}), the normalisation of ln M (float64 and Python floats: the
+    separate, cancellation-free terms)."""
     return dr.log(v) + log1mexp(2.0 * inv_v)
+
+
+def _longitudinal_f32(v, theta_cone, theta_o, cos_cone):
+    """M of float32 arrays: the log form's terms with fewer transcendental functions,
+
+        M = exp(-2 sin^2((theta_o - theta_cone)/2) / v + s) f / (v (1 - e^{-2/v})),
+
+    i0e = f e^s (:func:`~fiberlab.special.i0e_f32_factors`, no log of the Bessel factor) and the
+    normalisation csch(1/v)/(2v) e^{1/v} = 1/(v (1 - e^{-2/v})) as a factor (1 - e^{-2/v} by expm1,
+    exact for every v) instead of its logarithm in the exponent: a division for a log. The exponent
+    is <= 0 (no overflow for any v) and f <= 428; M below ~1e-30 may flush to 0 where the log form's
+    exponent still held it (only for v ~ 1e-8). A constant width (a Python float) keeps its exact
+    normalisation as a constant of the exponent."""
+    constant = not dr.is_array_v(v)
+    v = dr.maximum(v, _V_MIN)
+    inv_v = 1.0 / v
+    tc = _fold_cone(theta_cone)
+    a = dr.maximum((dr.cos(tc) if cos_cone is None else cos_cone) * dr.cos(theta_o), 0.0) * inv_v
+    s = dr.sin(0.5 * (theta_o - tc))          # theta_o - theta_cone is exact near the peak (Sterbenz)
+    f, sb = i0e_f32_factors(a)
+    if constant:
+        return dr.exp(-2.0 * s * s * inv_v - _log_normaliser(v, inv_v) + sb) * f
+    return dr.exp(-2.0 * s * s * inv_v + sb) * (f / (v * -expm1(-2.0 * inv_v)))
 
 
 def longitudinal_scattering(v, theta_cone, theta_o, cos_cone=None):
@@ -68,13 +84,11 @@ def longitudinal_scattering(v, theta_cone, theta_o, cos_cone=None):
     convention int M cos(theta_o) d theta_o = 1. Finite and >= 0 for all inputs (v clamped > 0).
     ``cos_cone`` (optional) is cos theta_cone for a cone within [-pi/2, pi/2], known to the caller.
 
-    float32 arrays: exp(e + s) f with i0e = f e^s (:func:`~fiberlab.special.i0e_f32_factors`), the
-    same value without the log of the Bessel factor (f <= 428 and e + s <= -ln v ~ 16 cannot
-    overflow)."""
+    float64: the exact log form (:func:`_exponent_and_bessel_argument`); float32 arrays: the same
+    terms with fewer transcendental functions (:func:`_longitudinal_f32`)."""
+    if is_f32_array(theta_o) or is_f32_array(theta_cone) or is_f32_array(v):
+        return _longitudinal_f32(v, theta_cone, theta_o, cos_cone)
     e, a = _exponent_and_bessel_argument(v, theta_cone, theta_o, cos_cone)
-    if is_f32_array(a):
-        f, s = i0e_f32_factors(a)
-        return dr.exp(e + s) * f
     return dr.exp(e + log_i0e(a))
 
 
