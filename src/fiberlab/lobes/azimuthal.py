@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import drjit as dr
 
-from ..frame import eta_perp, wrap_pi
+from ..frame import eta_perp
 from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR, gauss_legendre, wrapped_gaussian
 
@@ -290,7 +290,8 @@ def residual_energy(p_min: int, theta_d, eta, mu_a=0.0, n_nodes: int = 70):
 
 def smooth_reflection_azimuth(phi, theta_d, eta):
     """N_R(phi) = 1/4 cos(phi/2) F(eta, cos theta_d cos(phi/2)): the beta -> 0 limit of N_0
-    (docs/theory.md §1.5; h = -sin(phi/2), |dh/dphi| / 2 = cos(phi/2) / 4). phi is wrapped to [-pi, pi)
-    so cos(phi/2) >= 0; int N_R dphi = 1/2 int F dh."""
-    c = dr.maximum(dr.cos(0.5 * wrap_pi(phi)), 0.0)
+    (docs/theory.md §1.5; h = -sin(phi/2), |dh/dphi| / 2 = cos(phi/2) / 4), cos(phi/2) of phi wrapped
+    to [-pi, pi), i.e. |cos(phi/2)| (the cosine of the same argument as R's h(phi) = -sin(phi/2), so
+    one kernel shares their range reduction); int N_R dphi = 1/2 int F dh."""
+    c = dr.abs(dr.cos(0.5 * phi))
     return 0.25 * c * fresnel_dielectric(dr.cos(theta_d) * c, eta)

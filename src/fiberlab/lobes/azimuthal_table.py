@@ -233,25 +233,26 @@ class AzimuthalTable:
     def _device(self, Float):
         """(table, tail, packed, offsets) as Dr.Jit arrays for ``Float`` (converted once per type).
 
-        float32: every row is stored as n_phi - 1 uint64 words, word j holding the float32 bits of
-        the nodes j (low half) and j + 1 (high half), so that one 64-bit gather fetches both phi
-        neighbours. float64: the plain node values."""
+        Each order's block holds the channels of one node side by side (index (row * n + j) *
+        n_channels + channel), so that the channels of a lookup read neighbouring words (one cache
+        line instead of one per channel). float32: word j of a row holds the float32 bits of the
+        nodes j (low half) and j + 1 (high half), so that one 64-bit gather fetches both phi
+        neighbours, and the tail stores its rows k, k + 1 the same way; float64: the plain values."""
         key = Float
         with self._lock:
             if key not in self._arrays:
                 single = dr.type_v(Float) == dr.VarType.Float32
-                words, offsets, offset, i = [], {}, 0, 0
-                for p in self.orders:
+                n_mu = len(self.mu_a)
+                words, offsets, offset = [], {}, 0
+                for i, p in enumerate(self.orders):
                     offsets[p] = offset
-                    for _ in self.mu_a:
-                        blk = self._blocks[i]
-                        i += 1
-                        if single:
-                            w = pack_float32_pairs(blk[:, :-1], blk[:, 1:]).ravel()
-                        else:
-                            w = blk.ravel()
-                        words.append(w)
-                        offset += w.size
+                    blocks = self._blocks[i * n_mu:(i + 1) * n_mu]
+                    if single:
+                        w = np.stack([pack_float32_pairs(b[:, :-1], b[:, 1:]) for b in blocks], axis=-1).ravel()
+                    else:
+                        w = np.stack(blocks, axis=-1).ravel()
+                    words.append(w)
+                    offset += w.size
                 if single:
                     Store = dr.uint64_array_t(Float)
                     data = Store(np.concatenate(words) if words else np.zeros(1, np.uint64))
@@ -259,7 +260,11 @@ class AzimuthalTable:
                     data = Float(np.concatenate(words) if words else np.zeros(1))
                 tail = None
                 if self.tail64 is not None:
-                    tail = Float(self.tail64.astype(np.float32 if single else np.float64))
+                    if single:
+                        t = self.tail64.reshape(n_mu, N_TAIL)
+                        tail = dr.uint64_array_t(Float)(pack_float32_pairs(t[:, :-1], t[:, 1:]).ravel())
+                    else:
+                        tail = Float(self.tail64)
                 dr.eval(data, tail)
                 self._arrays[key] = (data, tail, single, offsets)
             return self._arrays[key]
@@ -295,19 +300,18 @@ class AzimuthalTable:
                 # linear rows k, k+1 = stored k+1, k+2
                 cache_row[n_cos] = (UInt(k), _catmull_rom(f)) if cubic else (UInt(k) + 1, (1.0 - f, f))
             k, w = cache_row[n_cos]
-            row = n_phi - 1 if packed else n_phi
-            base = k * row + j
-            size = (n_cos + 2) * row
+            row = (n_phi - 1 if packed else n_phi) * n_mu
+            base = k * row + j * n_mu
             chans = []
             for ch in (range(n_mu) if channel is None else (None,)):
-                idx = base + (offsets[p] + (channel * size if ch is None else ch * size))
+                idx = base + (offsets[p] + (channel if ch is None else ch))
                 acc = 0.0
                 for m in range(len(w)):
                     if packed:
                         a, b = unpack_float32_pair(Float, dr.gather(Store, data, idx + m * row))
                     else:
                         a = dr.gather(Float, data, idx + m * row)
-                        b = dr.gather(Float, data, idx + (m * row + 1))
+                        b = dr.gather(Float, data, idx + (m * row + n_mu))
                     acc = acc + w[m] * dr.fma(fu, b - a, a)
                 chans.append(dr.maximum(acc, 0.0))
             out[p] = chans
@@ -319,15 +323,18 @@ class AzimuthalTable:
             raise ValueError("this table has no tail")
         Float = type(cos_d)
         UInt = dr.uint32_array_t(Float)
-        _, tail, _, _ = self._device(Float)
+        _, tail, packed, _ = self._device(Float)
         t = dr.clip(cos_d, 0.0, 1.0) * (N_TAIL - 1.0)
         k = dr.clip(dr.floor(t), 0.0, N_TAIL - 2.0)
         f = t - k
         k = UInt(k)
         out = []
         for ch in range(len(self.mu_a)):
-            a = dr.gather(Float, tail, k + ch * N_TAIL)
-            b = dr.gather(Float, tail, k + (ch * N_TAIL + 1))
+            if packed:
+                a, b = unpack_float32_pair(Float, dr.gather(dr.uint64_array_t(Float), tail, k + ch * (N_TAIL - 1)))
+            else:
+                a = dr.gather(Float, tail, k + ch * N_TAIL)
+                b = dr.gather(Float, tail, k + (ch * N_TAIL + 1))
             out.append(dr.maximum(dr.fma(f, b - a, a), 0.0))
         return out
 

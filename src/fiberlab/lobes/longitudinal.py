@@ -14,6 +14,8 @@ matters (I0 is even). Both functions below use that reflected angle.
 """
 from __future__ import annotations
 
+import math
+
 import drjit as dr
 
 from ..special import TINY_FLOAT32, expm1, i0e_f32_factors, is_f32_array, log1mexp, log_i0e
@@ -56,6 +58,23 @@ def _log_normaliser(v, inv_v):
     return dr.log(v) + log1mexp(2.0 * inv_v)
 
 
+#: Taylor coefficients of sin(x)/x in x^2, to x^14: the truncation error for |x| <= 3 pi/4 is
+#: (3 pi/4)^17 / 17! < 8e-9, below float32 rounding
+_SIN_COEFFS = [(-1.0) ** k / math.factorial(2 * k + 1) for k in range(8)]
+
+
+def _sin_half_difference(theta_o, theta_cone):
+    """sin((theta_o - theta_cone)/2) for |theta_o|, |theta_cone| <= pi (|x| <= 3 pi/4) by its Taylor
+    polynomial, without the range reduction of a general sine (the angles of the fiber frame lie in
+    [-pi/2, pi/2]): relative error ~1 ulp, and theta_o - theta_cone is exact near the peak (Sterbenz)."""
+    x = 0.5 * (theta_o - theta_cone)
+    y = x * x
+    acc = _SIN_COEFFS[-1]
+    for c in reversed(_SIN_COEFFS[:-1]):
+        acc = dr.fma(acc, y, c)
+    return x * acc
+
+
 def _longitudinal_f32(v, theta_cone, theta_o, cos_cone):
     """M of float32 arrays: the log form's terms with fewer transcendental functions,
 
@@ -72,7 +91,7 @@ def _longitudinal_f32(v, theta_cone, theta_o, cos_cone):
     inv_v = 1.0 / v
     tc = _fold_cone(theta_cone)
     a = dr.maximum((dr.cos(tc) if cos_cone is None else cos_cone) * dr.cos(theta_o), 0.0) * inv_v
-    s = dr.sin(0.5 * (theta_o - tc))          # theta_o - theta_cone is exact near the peak (Sterbenz)
+    s = _sin_half_difference(theta_o, tc)
     f, sb = i0e_f32_factors(a)
     if constant:
         return dr.exp(-2.0 * s * s * inv_v - _log_normaliser(v, inv_v) + sb) * f
