@@ -143,7 +143,10 @@ def i0e_f32_factors(ax):
     xs = dr.select(big, _F32_SWITCH, ax)
     xb = dr.select(big, ax, _F32_SWITCH)
     series = _horner(xs * xs * (1.0 / (_F32_SWITCH * _F32_SWITCH)), _F32_SERIES)   # I0(xs)
-    hankel = _horner(1.0 / xb, _F32_HANKEL) * dr.rsqrt(dr.two_pi * xb)             # e^-xb I0(xb)
+    # e^-xb I0(xb): 1/xb as the square of 1/sqrt(xb) (a division less; the expansion's sensitivity
+    # to 1/xb <= 1/8 is < 0.02, so its few ulps stay below float32 rounding of the result)
+    r = dr.rsqrt(xb)
+    hankel = _horner(r * r, _F32_HANKEL) * (r * (1.0 / math.sqrt(2.0 * math.pi)))
     return dr.select(big, hankel, series), dr.select(big, 0.0, -xs)
 
 
