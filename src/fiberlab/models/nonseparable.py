@@ -46,7 +46,7 @@ from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.nusselt import (TT_NEWTON_STEPS, WIDTHS, TTInverse, cone_angle, cone_angle_and_cosine, h_from_phi_r,
                              lobe_geometry, variance_derived)
 from ..lobes.tables import pack_float32_pairs, unpack_float32_pair
-from .deon2011 import DEon2011
+from .deon2011 import DEon2011, cone_shift
 
 __all__ = ["NonSeparable", "WIDTHS", "V_MIN", "TT_NEWTON_STEPS"]
 
@@ -169,10 +169,19 @@ class NonSeparable(DEon2011):
         # the fast path computes nonsep's own geometry: a subclass that overrides geometry() (e.g.
         # fiberlab2026's fitted TT) must get its geometry here too, or eval and sampler disagree
         own_geometry = type(self).geometry is NonSeparable.geometry
-        if p <= 1 and own_geometry and self.widths == "derived" and self.azimuthal == "table" \
-                and dr.is_jit_v(theta_i) and dr.is_jit_v(phi) and dr.type_v(theta_i) == dr.VarType.Float32:
+        fast = own_geometry and self.widths == "derived" and self.azimuthal == "table" \
+            and dr.is_jit_v(theta_i) and dr.is_jit_v(phi) and dr.type_v(theta_i) == dr.VarType.Float32
+        if p <= 1 and fast:
             cone, cos_cone, v = self._cone_geometry_fast(p, theta_i, phi)
             return longitudinal_scattering(v, cone, theta_o, cos_cone=cos_cone)
+        if p >= 3 and fast:
+            # d'Eon's cone s_p alpha - theta_i: its cosine from theta_i's sine and cosine, which the
+            # kernel has for the exit maps (a cosine less; |.| is the cosine of the cone folded
+            # back over the pole, as M takes it)
+            cone, v = self.geometry(p, theta_i, theta_o, phi)
+            st, ct = dr.sincos(theta_i)
+            ss, cs = math.sin(cone_shift(p) * self.fiber.alpha), math.cos(cone_shift(p) * self.fiber.alpha)
+            return longitudinal_scattering(v, cone, theta_o, cos_cone=dr.abs(dr.fma(ct, cs, st * ss)))
         return super().longitudinal(p, theta_i, theta_o, phi)
 
     def _cone_geometry_fast(self, p: int, theta_i, phi):
