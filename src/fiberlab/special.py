@@ -135,10 +135,14 @@ for _k in range(1, 11):
 del _k
 
 
-def i0e_f32_factors(ax):
+def i0e_f32_factors(ax, ax_max=None):
     """(f, s) with i0e(ax) = f e^s for float32 arrays, ax >= 0: series below 8 (f = I0(ax), s = -ax;
     error < 2e-9 relative), Hankel above (f = e^-ax I0(ax), s = 0; < 2e-8). f is in [0.13, 428], so
-    a caller that has an exponential anyway folds s into it and needs no log."""
+    a caller that has an exponential anyway folds s into it and needs no log. ``ax_max``: a bound on
+    ax known to the caller (a number); below the switch the Hankel branch, which no lane would take,
+    is not computed (the same values)."""
+    if ax_max is not None and ax_max < _F32_SWITCH:
+        return _horner(ax * ax * (1.0 / (_F32_SWITCH * _F32_SWITCH)), _F32_SERIES), -ax
     big = ax >= _F32_SWITCH
     xs = dr.select(big, _F32_SWITCH, ax)
     xb = dr.select(big, ax, _F32_SWITCH)

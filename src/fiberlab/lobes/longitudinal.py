@@ -92,7 +92,8 @@ def _longitudinal_f32(v, theta_cone, theta_o, cos_cone):
     tc = _fold_cone(theta_cone)
     a = dr.maximum((dr.cos(tc) if cos_cone is None else cos_cone) * dr.cos(theta_o), 0.0) * inv_v
     s = _sin_half_difference(theta_o, tc)
-    f, sb = i0e_f32_factors(a)
+    # a <= 1/v (up to the rounding of the cosines): a constant width bounds the Bessel argument
+    f, sb = i0e_f32_factors(a, (1.0 + 1e-5) * inv_v if constant else None)
     if constant:
         return dr.exp(-2.0 * s * s * inv_v - _log_normaliser(v, inv_v) + sb) * f
     return dr.exp(-2.0 * s * s * inv_v + sb) * (f / (v * -expm1(-2.0 * inv_v)))
