@@ -65,11 +65,15 @@ def _horner(y, coeffs):
 _EXPM1_COEFFS = [1.0 / math.factorial(k + 1) for k in range(18)]
 
 
+#: terms of that series in float32: (ln 2)^10 / 11! < 7e-10, below float32 rounding
+_EXPM1_TERMS_F32 = 10
+
+
 def expm1(y):
     """e^y - 1, accurate also for |y| << 1 (Taylor series for |y| < ln 2, exp(y) - 1 otherwise)."""
     small = dr.abs(y) < _LN2
     ys = dr.select(small, y, 0.0)
-    series = ys * _horner(ys, _EXPM1_COEFFS)
+    series = ys * _horner(ys, _EXPM1_COEFFS[:_EXPM1_TERMS_F32] if is_f32_array(ys) else _EXPM1_COEFFS)
     return dr.select(small, series, dr.exp(y) - 1.0)
 
 
