@@ -330,3 +330,35 @@ def test_lobe_functions_accept_python_floats():
     assert math.isfinite(sample_longitudinal(0.3, 0.7, 0.01, 0.3))
     assert math.isclose(float(attenuation(0, 0.0, 0.0, 1.55)), ((1.55 - 1) / (1.55 + 1)) ** 2, rel_tol=1e-12)
     assert math.isfinite(azimuthal_scattering(1, 0.5, 0.2, 1.55, 0.1, 0.02, n_nodes=8))
+
+
+def test_float32_M_is_float64_M_to_float32_rounding():
+    # the float32 path (normalisation as a factor, Taylor half-angle sine, no log of the Bessel
+    # factor) against the float64 log form on float32-exact inputs: the error is the conditioning
+    # of M times float32 rounding (|d ln M / d theta_o| ~ 2 |s| / v per unit of theta_o, ~1e-7)
+    rng = np.random.default_rng(11)
+    n = 1 << 16
+    v = (10.0 ** rng.uniform(-3, 1, n)).astype(np.float32)
+    tc = rng.uniform(-1.5, 1.5, n).astype(np.float32)
+    to = np.clip(tc + np.sqrt(v) * rng.normal(size=n) * 2, -1.5707, 1.5707).astype(np.float32)
+    m32 = np.asarray(longitudinal_scattering(Float(v), Float(tc), Float(to)), dtype=np.float64)
+    m64 = np.asarray(longitudinal_scattering(Float64(v.astype(np.float64)), Float64(tc.astype(np.float64)),
+                                             Float64(to.astype(np.float64))))
+    ok = m64 > 1e-6
+    s = np.abs(np.sin(0.5 * (to.astype(np.float64) - tc)))
+    bound = 1e-6 + 4e-7 * (1.0 + 2.0 * s / v)                  # a few ulps times the conditioning
+    rel = np.abs(m32 - m64) / m64
+    assert np.all(rel[ok] <= bound[ok]), float(np.max(rel[ok] / bound[ok]))
+    assert np.median(rel[ok]) < 3e-7
+    # negative control: a theta_o off by one float32 ulp of 1 is visible at small v
+    shifted = np.asarray(longitudinal_scattering(Float(v), Float(tc), Float(to + np.float32(6e-8))),
+                         dtype=np.float64)
+    assert np.max(np.abs(shifted - m32)[ok] / m64[ok]) > 1e-5
+
+
+def test_float32_bessel_bound_skips_only_the_branch_no_lane_takes():
+    from fiberlab.special import i0e_f32_factors
+    ax = Float(np.linspace(0.0, 7.5, 4097, dtype=np.float32))
+    f0, s0 = i0e_f32_factors(ax)
+    f1, s1 = i0e_f32_factors(ax, 7.6)
+    assert np.array_equal(np.asarray(f0), np.asarray(f1)) and np.array_equal(np.asarray(s0), np.asarray(s1))
