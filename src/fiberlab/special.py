@@ -65,11 +65,15 @@ def _horner(y, coeffs):
 _EXPM1_COEFFS = [1.0 / math.factorial(k + 1) for k in range(18)]
 
 
+#: terms of that series in float32: (ln 2)^10 / 11! < 7e-10, below float32 rounding
+_EXPM1_TERMS_F32 = 10
+
+
 def expm1(y):
     """e^y - 1, accurate also for |y| << 1 (Taylor series for |y| < ln 2, exp(y) - 1 otherwise)."""
     small = dr.abs(y) < _LN2
     ys = dr.select(small, y, 0.0)
-    series = ys * _horner(ys, _EXPM1_COEFFS)
+    series = ys * _horner(ys, _EXPM1_COEFFS[:_EXPM1_TERMS_F32] if is_f32_array(ys) else _EXPM1_COEFFS)
     return dr.select(small, series, dr.exp(y) - 1.0)
 
 
@@ -135,15 +139,22 @@ for _k in range(1, 11):
 del _k
 
 
-def i0e_f32_factors(ax):
+def i0e_f32_factors(ax, ax_max=None):
     """(f, s) with i0e(ax) = f e^s for float32 arrays, ax >= 0: series below 8 (f = I0(ax), s = -ax;
     error < 2e-9 relative), Hankel above (f = e^-ax I0(ax), s = 0; < 2e-8). f is in [0.13, 428], so
-    a caller that has an exponential anyway folds s into it and needs no log."""
+    a caller that has an exponential anyway folds s into it and needs no log. ``ax_max``: a bound on
+    ax known to the caller (a number); below the switch the Hankel branch, which no lane would take,
+    is not computed (the same values)."""
+    if ax_max is not None and ax_max < _F32_SWITCH:
+        return _horner(ax * ax * (1.0 / (_F32_SWITCH * _F32_SWITCH)), _F32_SERIES), -ax
     big = ax >= _F32_SWITCH
     xs = dr.select(big, _F32_SWITCH, ax)
     xb = dr.select(big, ax, _F32_SWITCH)
     series = _horner(xs * xs * (1.0 / (_F32_SWITCH * _F32_SWITCH)), _F32_SERIES)   # I0(xs)
-    hankel = _horner(1.0 / xb, _F32_HANKEL) * dr.rsqrt(dr.two_pi * xb)             # e^-xb I0(xb)
+    # e^-xb I0(xb): 1/xb as the square of 1/sqrt(xb) (a division less; the expansion's sensitivity
+    # to 1/xb <= 1/8 is < 0.02, so its few ulps stay below float32 rounding of the result)
+    r = dr.rsqrt(xb)
+    hankel = _horner(r * r, _F32_HANKEL) * (r * (1.0 / math.sqrt(2.0 * math.pi)))
     return dr.select(big, hankel, series), dr.select(big, 0.0, -xs)
 
 
