@@ -86,18 +86,23 @@ def rough_reflection(theta_i, theta_o, phi, eta: float, beta: float, alpha: floa
     return rough_reflection_sc(st_i, ct_i, st_o, ct_o, sp, cp, phi, eta, beta, alpha, distribution, nodes, width_scale)
 
 
+def _specular_terms(st_i, ct_i, st_o, ct_o, sp, cp, eta: float):
+    """(w_i, w_o, m, i.m, F(i.m), d omega_m / d omega_o): what every point of the arc shares -- the
+    facet that reflects w_i into w_o is the half vector wherever on the fiber it sits."""
+    wi = (st_i, ct_i, 0.0 * st_i)
+    wo = (st_o, ct_o * cp, ct_o * sp)
+    m = half_vector_reflection(wi, wo)
+    i_m = dot(wi, m)
+    return wi, wo, m, i_m, fresnel_dielectric(i_m, eta), jacobian_reflection(wo, m)
+
+
 def rough_reflection_sc(st_i, ct_i, st_o, ct_o, sp, cp, phi, eta: float, beta: float, alpha: float,
                         distribution: str = "beckmann", nodes: int = DEFAULT_NODES,
                         width_scale: float = PEAK_WIDTH_SCALE):
     """:func:`rough_reflection` from the sines and cosines of theta_i, theta_o and phi (and phi in
     [-pi, pi]), as an eval that starts from direction vectors has them without trigonometry."""
     sin_a, cos_a = math.sin(alpha), math.cos(alpha)
-    wi = (st_i, ct_i, 0.0 * st_i)
-    wo = (st_o, ct_o * cp, ct_o * sp)
-    m = half_vector_reflection(wi, wo)
-    i_m = dot(wi, m)
-    fresnel = fresnel_dielectric(i_m, eta)
-    jac = jacobian_reflection(wo, m)
+    wi, wo, m, i_m, fresnel, jac = _specular_terms(st_i, ct_i, st_o, ct_o, sp, cp, eta)
     # the peak: n_s(g).m = sin a m_x + cos a rho cos(g - g_m), rho = |m_yz|, g_m its azimuth
     rho = dr.sqrt(dr.maximum(m[1] * m[1] + m[2] * m[2], 0.0))
     g_m = dr.atan2(m[2], m[1])
@@ -152,12 +157,7 @@ def rough_reflection_reference(theta_i, theta_o, phi, eta: float, beta: float, a
     st_i, ct_i = dr.sincos(theta_i)
     st_o, ct_o = dr.sincos(theta_o)
     sp, cp = dr.sincos(phi)
-    wi = (st_i, ct_i, 0.0 * st_i)
-    wo = (st_o, ct_o * cp, ct_o * sp)
-    m = half_vector_reflection(wi, wo)
-    i_m = dot(wi, m)
-    fresnel = fresnel_dielectric(i_m, eta)
-    jac = jacobian_reflection(wo, m)
+    wi, wo, m, i_m, fresnel, jac = _specular_terms(st_i, ct_i, st_o, ct_o, sp, cp, eta)
     lo, hi = reflection_arc(theta_i, theta_o, phi, alpha)
     step = dr.maximum(hi - lo, 0.0) / nodes
     n = dr.width(step)
