@@ -408,12 +408,13 @@ class Huang2022(FiberModel):
         S_p = sum_j w_j T_jp f_jp(w_o), and f_jp is the density of the direction in which the last
         facet sends the path's photon. So the bin average of S_p is sum_j w_j T_jp P_jp(bin) / Omega_bin,
         with P_jp(bin) the probability that the last event leaves into the bin: at every node, a
-        stratified set of about IMAGE_FACETS_PER_ORDER (scaled with beta) / N facets m ~ D(m)|m.n_s| (a Cranley-Patterson
-        shift per node) is scattered exactly as the simulator scatters (facet weight, the Fresnel
-        factor of the event, G1 of the scattered ray, the side conditions) and tallied in the bin it
-        leaves into. The nodes and the internal facets are the model's own, so this is the same model;
-        the error is the facet set's, measured against the point path in docs/huang2022.md. The cost
-        does not grow with the image's sub-sampling (``supersample`` is not used)."""
+        stratified set of facets m ~ D(m)|m.n_s| (IMAGE_FACETS_PER_ORDER / N of them, more for wide
+        lobes; a Cranley-Patterson shift per node) is scattered exactly as the simulator scatters
+        (facet weight, the Fresnel factor of the event, G1 of the scattered ray, the side
+        conditions) and tallied in the bin it leaves into. The nodes and the internal facets are the
+        model's own, so this is the same model; the error is the facet set's (docs/huang2022.md
+        §6.1: below a 1e7-ray simulation's noise). The cost does not grow with the image's
+        sub-sampling (``supersample`` is not used)."""
         theta_i, g, _, _ = self._image_grid(theta_i, resolution, 1)
         F, UInt32 = self.Float, self.mod.UInt32
         n_nodes = self.n_nodes
