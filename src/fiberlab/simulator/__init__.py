@@ -19,7 +19,7 @@ attrs: eta, beta, alpha, microfacets, theta_i, rays, seed, version, seconds, bac
 
 Many incidences in one wavefront:
 
-    sims = fiberlab.simulate_incidences(fiber, theta_i=[0.1, 0.5, 1.2], rays=200_000, seeds=[7, 8, 9])
+    sims = fiberlab.simulator.simulate_incidences(fiber, theta_i=[0.1, 0.5, 1.2], rays=200_000, seeds=[7, 8, 9])
 
 traces every incidence's paths in the same kernel launches and returns the same variables with a
 leading ``incidence`` dimension (coordinates ``theta_i`` and ``seed`` along it);
