@@ -8,23 +8,25 @@ simulator's lobe energies for the others.
   the offset h as the simulator traces it (:mod:`fiberlab.lobes.rough_reflection`: R_NODES
   Gauss-Legendre nodes centred on the half vector's peak along the arc); its energy is the
   derived integral, the simulator's R energy to the Monte Carlo noise (docs/fiberlab2026.md §2.5).
-* ``E_p(theta_i)`` (fitted): the fraction of the incident power that leaves the fiber in lobe p
-  (TT, TRT, TRRT, rest; the table holds R too, unused by the lobes) per absorption channel,
-  measured by the project's simulator on the incidences of :func:`energy_nodes` per material
-  (:class:`SimulatedEnergies`; every channel from the same paths) and read linearly in theta_i. It holds what the smooth-fiber attenuation A(p, h) of
-  d'Eon 2011 / nonsep misses: Fresnel and transmission averaged over the rough, tilted scales,
-  Smith shadowing, and total internal reflection at tilted exits, which sends TT and TRT power into
-  higher orders and out as loss (docs/fiberlab2026.md, measured).
-* ``M_p(theta_o | phi)``: d'Eon's longitudinal function, a normalised density in theta_o
-  (int M cos theta_o dtheta_o = 1 at every phi). TRT (fitted): the M whose mean and std of
-  theta_o are those of the node simulations' TRT profile (:mod:`fiberlab.lobes.longitudinal_moments`). TT: nonsep's
-  non-separable geometry (paper §2.4, derived) up to |theta_i| = TT_FIT_RAMP[0], the fitted one
-  from TT_FIT_RAMP[1] on, cone and std blended linearly between. TRRT d'Eon 2011's; the rest lobe
-  d'Eon's order-4 lobe.
+* ``E_p(theta_i)`` (fitted): the fraction of the incident power that leaves the fiber in lobe p (TT,
+  TRT, TRRT, rest; the table holds R too, unused by the lobes) per absorption channel, measured by
+  the project's simulator on the incidences of :func:`energy_nodes` per material
+  (:class:`SimulatedEnergies`; every channel from the same paths) and read linearly in theta_i. It
+  holds what the smooth-fiber attenuation A(p, h) of d'Eon 2011 / nonsep misses: Fresnel and
+  transmission averaged over the rough, tilted scales, Smith shadowing, and total internal
+  reflection at tilted exits, which sends TT and TRT power into higher orders and out as loss
+  (docs/fiberlab2026.md, measured).
+* ``M_p(theta_o | phi)``: d'Eon's longitudinal function, a normalised density in theta_o (int M cos
+  theta_o dtheta_o = 1 at every phi). TRT (fitted): the M whose mean and std of theta_o are those of
+  the node simulations' TRT profile (:mod:`fiberlab.lobes.longitudinal_moments`). TT: nonsep's
+  non-separable geometry (paper §2.4, derived) up to |theta_i| = TT_FIT_RAMP[0], the fitted one from
+  TT_FIT_RAMP[1] on, cone and std blended linearly between. TRRT d'Eon 2011's; the rest lobe d'Eon's
+  order-4 lobe.
 * ``n_p(phi | theta_i)`` (derived shape): nonsep's azimuthal function N_p (TT, TRT, TRRT: d'Eon's
-  N_p from the material's AzimuthalTable, or the h-quadrature for an image) at theta_d,p = (mean theta_o,p - theta_i) / 2, the lobe's mean exit
-  angle from the node simulations (:meth:`FiberLab2026.profile_theta_d`), divided by its integral
-  over phi, so that int n_p dphi = 1; the rest lobe is uniform in phi.
+  N_p from the material's AzimuthalTable, or the h-quadrature for an image) at theta_d,p = (mean
+  theta_o,p - theta_i) / 2, the lobe's mean exit angle from the node simulations
+  (:meth:`FiberLab2026.profile_theta_d`), divided by its integral over phi, so that int n_p dphi =
+  1; the rest lobe is uniform in phi.
 
 Hence int S_p dw = E_p(theta_i) exactly (up to float32) for p = TT .. rest, R integrates to the
 derived energy (less the R_NODES rule's -0.3 .. -2.1 %), the white furnace is the simulator's total
