@@ -107,24 +107,35 @@ def test_nonsep_passes_chi2_through_mitsubas_bsdf_adapter(mi, beta, wi, tmp_path
     assert ok, messages
 
 
+#: the incident direction of the sample-weight tests (Mitsuba frame: sin theta_i = 0.6)
+SAMPLE_WI = np.array([0.2, 0.6, 0.77]) / np.linalg.norm([0.2, 0.6, 0.77])
+
+
+def _sample_weights(mi, props: dict, n: int) -> np.ndarray:
+    """(channel, n) weights of n samples of the plugin ``props`` at SAMPLE_WI (fixed uniforms),
+    checked finite and non-negative."""
+    import drjit as dr
+
+    bsdf = mi.load_dict(props)
+    rng = np.random.default_rng(5)
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wi = mi.Vector3f(*[np.full(n, c, np.float32) for c in SAMPLE_WI])
+    _, w = bsdf.sample(mi.BSDFContext(), si, mi.Float(rng.random(n, dtype=np.float32)),
+                       mi.Point2f(rng.random((2, n), dtype=np.float32)))
+    w = np.asarray(w, dtype=np.float64)
+    assert np.isfinite(w).all() and (w >= 0).all()
+    return w
+
+
 @pytest.mark.parametrize("name", ["deon2011", "nonsep"])
 def test_sample_weights_integrate_the_bsdf(mi, name):
     """E[weight] of the plugin's samples = ∫ S dω_o (lat-long quadrature of the model), per channel,
     within 4σ plus the quadrature's own error (~1e-3): the pdf is the density drawn (docs/sampling.md)."""
-    import drjit as dr
     from sampling_harness import quadrature_integral
 
-    bsdf = mi.load_dict({"type": f"fiberlab_{name}", **MATERIAL})
-    wi = np.array([0.2, 0.6, 0.77]) / np.linalg.norm([0.2, 0.6, 0.77])     # Mitsuba frame: sin θ_i = 0.6
-    rng = np.random.default_rng(5)
     n = 400_000
-    si = dr.zeros(mi.SurfaceInteraction3f, n)
-    si.wi = mi.Vector3f(*[np.full(n, c, np.float32) for c in wi])
-    bs, w = bsdf.sample(mi.BSDFContext(), si, mi.Float(rng.random(n, dtype=np.float32)),
-                        mi.Point2f(rng.random((2, n), dtype=np.float32)))
-    w = np.asarray(w, dtype=np.float64)
-    assert np.isfinite(w).all() and (w >= 0).all()
-    ref = quadrature_integral(_model(name), math.asin(wi[1]))
+    w = _sample_weights(mi, {"type": f"fiberlab_{name}", **MATERIAL}, n)
+    ref = quadrature_integral(_model(name), math.asin(SAMPLE_WI[1]))
     for c in range(3):
         mean, se = w[c].mean(), w[c].std() / math.sqrt(n)
         assert abs(mean - ref[c]) < 4 * se + 1e-3 * ref[c], (c, mean, ref[c], se)
@@ -237,21 +248,12 @@ def test_huang2022_passes_chi2_through_mitsubas_bsdf_adapter(mi, microfacets, wi
 @pytest.mark.slow
 def test_huang2022_sample_weights_integrate_the_bsdf(mi):
     """As test_sample_weights_integrate_the_bsdf, for fiberlab_huang2022 (GGX), 5e4 samples."""
-    import drjit as dr
     from sampling_harness import quadrature_integral
 
-    bsdf = mi.load_dict({"type": "fiberlab_huang2022", **MATERIAL, "microfacets": "ggx"})
-    wi = np.array([0.2, 0.6, 0.77]) / np.linalg.norm([0.2, 0.6, 0.77])
-    rng = np.random.default_rng(5)
     n = 50_000
-    si = dr.zeros(mi.SurfaceInteraction3f, n)
-    si.wi = mi.Vector3f(*[np.full(n, c, np.float32) for c in wi])
-    bs, w = bsdf.sample(mi.BSDFContext(), si, mi.Float(rng.random(n, dtype=np.float32)),
-                        mi.Point2f(rng.random((2, n), dtype=np.float32)))
-    w = np.asarray(w, dtype=np.float64)
-    assert np.isfinite(w).all() and (w >= 0).all()
+    w = _sample_weights(mi, {"type": "fiberlab_huang2022", **MATERIAL, "microfacets": "ggx"}, n)
     f = fl.Fiber(eta=1.55, beta=0.3, alpha=fl.deg(2.0), mu_a=[0.2, 0.5, 1.0], microfacets="ggx")
-    ref = quadrature_integral(fl.models.get("huang2022", f), math.asin(wi[1]), res=(200, 200))
+    ref = quadrature_integral(fl.models.get("huang2022", f), math.asin(SAMPLE_WI[1]), res=(200, 200))
     for c in range(3):
         mean, se = w[c].mean(), w[c].std() / math.sqrt(n)
         assert abs(mean - ref[c]) < 4 * se + 1e-3 * ref[c], (c, mean, ref[c], se)
