@@ -373,14 +373,6 @@ GRID_TRACES_PER_MATERIAL = 5 * 11
 GRID_POINTS_SKIP = ("huang2022",)
 
 
-def _cpu_of(fn) -> tuple[float, float]:
-    """(CPU seconds of this process, wall seconds) of one call: the CPU time is what a suite worker
-    (one Dr.Jit thread) spends, and depends much less on the machine's load than the wall time."""
-    c0, t0 = time.process_time(), time.perf_counter()
-    fn()
-    return time.process_time() - c0, time.perf_counter() - t0
-
-
 def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     """The paper grid's cost: the suite's simulations and metrics pass (every model, all 14 mu_a,
     automatic sub-sampling) per trace on :data:`GRID_SAMPLE`, on one Dr.Jit thread as a suite worker,
@@ -412,11 +404,11 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
             fib = Fiber(eta=eta, beta=beta, alpha=deg(alpha))
             key = (eta, beta, alpha, theta_i)
             simulate(fib, theta_i, rays=20_000, seed=3, mu_a=PAPER_MU_A)          # compile
-            cpu, _ = _cpu_of(lambda: simulate(fib, theta_i, rays=sim_rays, seed=3, mu_a=PAPER_MU_A))
+            _, cpu = _best_of_with_cpu(lambda: simulate(fib, theta_i, rays=sim_rays, seed=3, mu_a=PAPER_MU_A), 1)
             t_sim[key] = cpu * PAPER_RAYS / sim_rays
             sim = simulate(fib, theta_i, rays=200_000, seed=1, mu_a=PAPER_MU_A)
-            t_table[(eta, beta)] = _cpu_of(lambda: get("deon2011", Fiber(eta=eta, beta=beta, alpha=deg(alpha),
-                                                                          mu_a=PAPER_MU_A)).table)[0]
+            t_table[(eta, beta)] = _best_of_with_cpu(lambda: get("deon2011", Fiber(
+                eta=eta, beta=beta, alpha=deg(alpha), mu_a=PAPER_MU_A)).table, 1)[1]
             # compile the kernels of this (eta, beta, alpha) at another theta_i, as the suite's worker
             # has done for the material's earlier traces (on the same grid: some kernels hold its sizes)
             k = supersample_for(fib, sim.sizes["theta_o"])
@@ -425,15 +417,15 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
             if ref:
                 model_metrics(warm, point_models, supersample=k, images="points")
             seconds = {}
-            cpu, wall = _cpu_of(lambda: model_metrics(sim, seconds=seconds))
+            wall, cpu = _best_of_with_cpu(lambda: model_metrics(sim, seconds=seconds), 1)
             t_bins[key] = cpu
             for name, sec in seconds.items():
                 per_model[name] = per_model.get(name, 0.0) + sec
             text = (f"grid  η={eta:.4g} β={beta:<6g} α={alpha:+g}° θi={theta_i:<4g} k={k}: simulation {t_sim[key]:5.2f} s, "
                     f"metrics {cpu:6.2f} s ({wall:.1f} s wall; table {t_table[(eta, beta)]:4.1f} s)")
             if ref:
-                t_ref_bins[key] = _cpu_of(lambda: model_metrics(sim, point_models))[0]
-                t_points[key] = _cpu_of(lambda: model_metrics(sim, point_models, images="points"))[0]
+                t_ref_bins[key] = _best_of_with_cpu(lambda: model_metrics(sim, point_models), 1)[1]
+                t_points[key] = _best_of_with_cpu(lambda: model_metrics(sim, point_models, images="points"), 1)[1]
                 text += (f"   without huang2022: bins {t_ref_bins[key]:.2f} s, points {t_points[key]:.2f} s   "
                          f"ratio {t_points[key] / t_ref_bins[key]:.2f}")
             _print(out, text)
