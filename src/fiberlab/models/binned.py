@@ -97,6 +97,18 @@ def _row_slope(N: np.ndarray, theta: np.ndarray) -> np.ndarray:
     return d
 
 
+def _block_mean(m: np.ndarray, N: np.ndarray, g: LatLong, k: int) -> np.ndarray:
+    """The mean of m x N over each bin's k x k sub-grid points: m (rows, cols) or (rows, 1) (a
+    factor constant along the row), N (rows, cols, channels); (n_theta, n_phi, channels). One
+    einsum: no (rows, cols, channels) temporary."""
+    Nb = N.reshape(g.n_theta, k, g.n_phi, k, N.shape[-1])
+    if m.shape[1] == 1:
+        out = np.einsum("ai,aibjc->abc", m.reshape(g.n_theta, k), Nb)
+    else:
+        out = np.einsum("aibj,aibjc->abc", m.reshape(g.n_theta, k, g.n_phi, k), Nb)
+    return out * out.dtype.type(1.0 / (k * k))
+
+
 class _Factors:
     """The azimuthal factors of one (material, theta_i, grid, k): see :func:`azimuthal_factors`."""
 
@@ -220,9 +232,8 @@ def binned_lobes(model, theta_i: float, g: LatLong, k: int, constant_geometry: b
             m = model.longitudinal(p, TI, TO, PH)
             m = np.asarray(m + dr.zeros(F, dr.width(TO)), dtype=real).reshape(n_r, q, n_c)
             m0 = m.mean(axis=1)
-            m1 = (m * (fine - theta_r[:, None]).astype(real)[:, :, None]).mean(axis=1)
-        prod = m0[:, :, None] * fac.N[p] + m1[:, :, None] * fac.slope(p)   # (rows, cols, channels)
-        avg = prod.reshape(g.n_theta, k, g.n_phi, k, -1).mean(axis=(1, 3))
+            m1 = np.einsum("rqc,rq->rc", m, (fine - theta_r[:, None]).astype(real)) * real(1.0 / q)
+        avg = (_block_mean(m0, fac.N[p], g, k) + _block_mean(m1, fac.slope(p), g, k))   # (theta, phi, channels)
         S[LOBES.index(name)] = np.moveaxis(np.broadcast_to(avg, (g.n_theta, g.n_phi, n_mu)), -1, 0)
     for name in ("TRRT", "rest"):
         if name in model.lobe_names:

@@ -45,6 +45,7 @@ alpha = scale tilt, eta, mu_a per unit radius):
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import drjit as dr
@@ -89,6 +90,44 @@ def cone_shift(p: int) -> float:
     return {0: 2.0, 1: -1.0}.get(p, -4.0)
 
 
+@functools.lru_cache(maxsize=64)
+def auto_max_order(Float64, eta: float, mu_a: tuple, n_nodes: int) -> int:
+    """Smallest P in AUTO_ORDER_RANGE whose remainder sum_{p>P} is <= RESIDUAL_TOLERANCE of the
+    scattered power for |theta_d| <= RESIDUAL_THETA_D_MAX (all channels; bisection, the
+    remainder decreases with P). A function of the material's eta and mu_a only: cached, because
+    every model of the d'Eon family at every theta_i of a material asks for the same P."""
+    x, w = gauss_legendre(n_nodes)
+    td = np.linspace(0.0, RESIDUAL_THETA_D_MAX, 36)
+    H, TD = np.meshgrid(x, td)                               # (n_theta_d, n_nodes)
+    h_arr, td_arr = Float64(H.ravel()), Float64(TD.ravel())
+    mus = list(mu_a)
+
+    def energy(p_min):   # 1/2 sum_k w_k sum_{p >= p_min} A(p, h_k), per channel and theta_d
+        res = attenuation_residual(p_min, h_arr, td_arr, eta, mus)
+        return [0.5 * (np.asarray(r, dtype=np.float64).reshape(H.shape) * w).sum(axis=1) for r in res]
+
+    # R energy 1/2 sum w F = 1 - 1/2 sum w (1 - F), since sum w = 2 and (1 - F) = sum_{p>=1} A at mu_a = 0
+    one_minus_f = np.asarray(attenuation_residual(1, h_arr, td_arr, eta, 0.0), dtype=np.float64)
+    r_energy = 1.0 - 0.5 * (one_minus_f.reshape(H.shape) * w).sum(axis=1)
+    total = [r_energy + e for e in energy(1)]
+
+    def ok(P):
+        return all(np.all(e <= RESIDUAL_TOLERANCE * t) for e, t in zip(energy(P + 1), total))
+
+    lo, hi = AUTO_ORDER_RANGE
+    if ok(lo):
+        return lo
+    if not ok(hi):
+        return hi
+    while hi - lo > 1:          # invariant: ok(hi), not ok(lo)
+        mid = (lo + hi) // 2
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
 def _int_in_range(name: str, value, lo: int, hi: int, why: str = "") -> int:
     try:
         v = int(value)
@@ -129,50 +168,14 @@ class DEon2011(FiberModel):
                 f"{self.name} needs beta > 0 (its lobe widths are proportional to beta; got beta = {f.beta}); "
                 "use a small positive roughness such as 1e-3")
         self.n_nodes = _int_in_range("n_nodes", n_nodes, 2, 2000)
-        self.max_order = (self._auto_max_order() if max_order is None
+        self.max_order = (auto_max_order(self.mod.Float64, f.eta, tuple(float(m) for m in f.mu_a), self.n_nodes)
+                          if max_order is None
                           else _int_in_range("max_order", max_order, 3, 500, "(R..TRRT are explicit)"))
 
     # -- parameters ---------------------------------------------------------------------------------
     def variance(self, p: int) -> float:
         """v_p of the longitudinal function of order p."""
         return longitudinal_std(p, self.fiber.eta, self.fiber.beta) ** 2
-
-    def _auto_max_order(self) -> int:
-        """Smallest P in AUTO_ORDER_RANGE whose remainder sum_{p>P} is <= RESIDUAL_TOLERANCE of the
-        scattered power for |theta_d| <= RESIDUAL_THETA_D_MAX (all channels; bisection, the
-        remainder decreases with P)."""
-        F64 = self.mod.Float64
-        f = self.fiber
-        x, w = gauss_legendre(self.n_nodes)
-        td = np.linspace(0.0, RESIDUAL_THETA_D_MAX, 36)
-        H, TD = np.meshgrid(x, td)                               # (n_theta_d, n_nodes)
-        h_arr, td_arr = F64(H.ravel()), F64(TD.ravel())
-        mus = list(f.mu_a)
-
-        def energy(p_min):   # 1/2 sum_k w_k sum_{p >= p_min} A(p, h_k), per channel and theta_d
-            res = attenuation_residual(p_min, h_arr, td_arr, f.eta, mus)
-            return [0.5 * (np.asarray(r, dtype=np.float64).reshape(H.shape) * w).sum(axis=1) for r in res]
-
-        # R energy 1/2 sum w F = 1 - 1/2 sum w (1 - F), since sum w = 2 and (1 - F) = sum_{p>=1} A at mu_a = 0
-        one_minus_f = np.asarray(attenuation_residual(1, h_arr, td_arr, f.eta, 0.0), dtype=np.float64)
-        r_energy = 1.0 - 0.5 * (one_minus_f.reshape(H.shape) * w).sum(axis=1)
-        total = [r_energy + e for e in energy(1)]
-
-        def ok(P):
-            return all(np.all(e <= RESIDUAL_TOLERANCE * t) for e, t in zip(energy(P + 1), total))
-
-        lo, hi = AUTO_ORDER_RANGE
-        if ok(lo):
-            return lo
-        if not ok(hi):
-            return hi
-        while hi - lo > 1:          # invariant: ok(hi), not ok(lo)
-            mid = (lo + hi) // 2
-            if ok(mid):
-                hi = mid
-            else:
-                lo = mid
-        return hi
 
     def describe(self) -> dict:
         return {"n_nodes": self.n_nodes, "max_order": self.max_order, "azimuthal": self.azimuthal}
