@@ -76,6 +76,31 @@ def test_cubic_and_linear_variants_and_float32_lookups():
                 assert np.abs(np.asarray(x, dtype=np.float64) - y).max() <= 1e-5 * y.max()
 
 
+@pytest.mark.parametrize("interpolation", ["linear", "cubic"])
+def test_weighted_sums_are_the_sums_of_the_lookups(interpolation):
+    """weighted_sums contracts the table with the summed interpolation weights: it equals the same
+    weighted sum of float64 orders_at lookups (phi wrapped and mirrored, theta_d both signs) to
+    rounding, where no lookup is clamped (the interpolant >= 0 at these points)."""
+    fib = fl.Fiber(eta=1.55, beta=0.3, mu_a=MU)
+    terms = [(p, 0.5 * 0.09 if p == 1 else 2 * 0.09) for p in (1, 2, 3)]
+    table = at.AzimuthalTable(fib.eta, terms, fib.mu_a, interpolation=interpolation)
+    rng = np.random.default_rng(5)
+    phi, td = rng.uniform(-7, 7, 60), rng.uniform(-1.5, 1.5, 40)
+    W_rows, W_cols = rng.uniform(0, 1, (3, td.size)), rng.uniform(0, 1, (4, phi.size))
+    PHI, TD = np.meshgrid(phi, td)              # lookups (row r, column j)
+    for p in (1, 2, 3):
+        got = table.weighted_sums(p, W_rows, np.cos(td), W_cols, phi)
+        vals = table.orders_at([p], Float64(PHI.ravel()), dr.cos(Float64(TD.ravel())))[p]
+        for ch, v in enumerate(vals):
+            N = np.asarray(v).reshape(td.size, phi.size)
+            assert N.min() > 0.0
+            ref = W_rows @ N @ W_cols.T
+            assert np.abs(got[:, :, ch] - ref).max() <= 1e-12 * ref.max(), (p, ch)
+    # negative control: the columns' weights applied to the wrong lookups differ
+    wrong = table.weighted_sums(2, W_rows, np.cos(td), W_cols, phi + 0.5)
+    assert np.abs(wrong - table.weighted_sums(2, W_rows, np.cos(td), W_cols, phi)).max() > 1e-3 * np.abs(wrong).max()
+
+
 def test_tail_matches_residual_energy():
     m = DEon2011(fl.Fiber(eta=1.55, beta=0.1, mu_a=MU))
     td = np.linspace(0.0, 1.5, 301)

@@ -33,6 +33,7 @@ import threading
 
 import drjit as dr
 import numpy as np
+from scipy import sparse
 
 from ..grid import LOBES, LatLong
 from ..lobes.azimuthal import azimuthal_variance, smooth_reflection_azimuth
@@ -153,27 +154,24 @@ class _Factors:
             self.N[p] = arr
         # TRRT and rest: d'Eon 2011's constant geometry, M_p a function of theta_o only
         ms = {p: _separable_m(model, p, theta_i, fine1) for p in range(3, P + 2)}
+        cos_r = np.cos(theta_d)
+        col_mean = sparse.kron(sparse.eye(g.n_phi), np.full((1, k), 1.0 / k), format="csr")   # (n_phi, n_c)
         self.S = {}
         for name, ps in (("TRRT", [3]), ("rest", list(range(4, P + 1)))):
             rows = np.zeros((n_r, g.n_phi, n_mu))
             tab = [p for p in ps if p in tabulated]
             quad = [p for p in ps if p not in tabulated]
-            if tab:
-                N = table.orders_at(tab, PH, cos_d)
-                acc = [0.0] * n_mu
-                for p in tab:
-                    m = F(np.repeat(ms[p], n_c))
-                    acc = [dr.fma(m, v, a) for v, a in zip(N[p], acc)]
-                acc = [dr.block_sum(a, k) * (1.0 / k) for a in acc]
-                dr.eval(acc)
-                rows += np.stack([np.asarray(a, dtype=np.float64) for a in acc], axis=1).reshape(n_r, g.n_phi, n_mu)
+            for p in tab:           # M_p(sub-row) x the sub-column mean of N_p, as a contraction
+                row_w = sparse.csr_matrix((ms[p], (np.arange(n_r), np.arange(n_r))), shape=(n_r, n_r))
+                rows += table.weighted_sums(p, row_w, cos_r, col_mean, phi_c)
             if quad:
                 terms = [(p, azimuthal_variance(p, f.beta), ms[p]) for p in quad]
                 rows += azimuthal_columns(terms, theta_d, g.n_phi, f.eta, mus, model.n_nodes)
             if name == "rest":      # the closed-form remainder of the orders > P, uniform in phi
                 tail = tail_energy_rows(P + 1, theta_d, f.eta, mus, model.n_nodes)
                 rows += (ms[P + 1] / (2.0 * math.pi))[:, None, None] * tail[:, None, :]
-            self.S[name] = rows.reshape(g.n_theta, k, g.n_phi, n_mu).mean(axis=1)
+            # >= 0: the contraction sums the cubic's far-tail undershoots that each lookup clamps
+            self.S[name] = np.maximum(rows.reshape(g.n_theta, k, g.n_phi, n_mu).mean(axis=1), 0.0)
 
 
 _CACHE: dict = {}
