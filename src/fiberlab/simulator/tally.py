@@ -38,6 +38,10 @@ _LOG_TARGET = 62 * math.log(2.0)  # batch sums stay below 2^62 < 2^64
 _MAX_LOG_SCALE = 88.0
 #: longest chain of squarings from one exponential (relative error grows ~2^depth ulp, docs/simulator.md)
 MAX_SQUARINGS = 6
+#: copies of each group's sums of squares, path i adding into copy i mod SQUARE_COPIES: the paths of
+#: one SIMD group (16 lanes, mostly of one lobe) then update 16 different addresses instead of one
+#: 16-long chain of read-modify-writes of the same address; the integer copies are summed exactly
+SQUARE_COPIES = 16
 
 
 def _packets(n_mu: int) -> list[tuple[int, int]]:
@@ -171,6 +175,7 @@ class Tally:
         log_S = np.log(S32.astype(np.float64))
         B64 = B.astype(np.float64)
         Packet = mod.ArrayXu64
+        lane = dr.arange(UInt32, n * n_nodes)                # the squares' copy: lane mod SQUARE_COPIES
         for start, width in _packets(n_mu):
             k_end = min(start + width, n_mu)
             vals, sq = [], []
@@ -183,10 +188,11 @@ class Tally:
                 vals.append(U64(q + 0.5))
                 sq.append(U64(q * q * sqf + 0.5))
             tgt = dr.zeros(U64, n_nodes * self.lay.n_slots * width)
-            tsq = dr.zeros(U64, G * width)
+            tsq = dr.zeros(U64, G * SQUARE_COPIES * width)
             v, v2 = (vals[0], sq[0]) if width == 1 else (Packet(vals), Packet(sq))
             dr.scatter_reduce(dr.ReduceOp.Add, tgt, v, slot - first_node * self.lay.n_slots, mode=dr.ReduceMode.Expand)
-            dr.scatter_reduce(dr.ReduceOp.Add, tsq, v2, group, mode=dr.ReduceMode.Expand)
+            dr.scatter_reduce(dr.ReduceOp.Add, tsq, v2, group * SQUARE_COPIES + (lane & (SQUARE_COPIES - 1)),
+                              mode=dr.ReduceMode.Expand)
             dr.eval(tgt, tsq)
             nk = k_end - start
             mu = np.asarray(self.mu[start:k_end])
@@ -207,7 +213,7 @@ class Tally:
                 self._acc = self._acc + add
             else:                                            # this batch's block (each index once)
                 dr.scatter_reduce(dr.ReduceOp.Add, self._acc, add, idx + first_node * self.lay.n_slots * n_mu)
-            ints_sq = np.asarray(tsq, dtype=np.uint64).reshape(G, width)[:, :nk]
+            ints_sq = np.asarray(tsq, dtype=np.uint64).reshape(G, SQUARE_COPIES, width).sum(axis=1, dtype=np.uint64)[:, :nk]
             self.squares[g0:g0 + G, start:k_end] += ints_sq.astype(np.float64) * np.exp(-log_scale_sq)
         dr.eval(self._acc)
         self._sums = None
