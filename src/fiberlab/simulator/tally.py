@@ -231,27 +231,30 @@ class Tally:
     def histogram(self, solid_angle: np.ndarray | None = None, node: int | None = 0) -> np.ndarray:
         """Per-bin power fractions of ``node``, shape (lobe, mu, theta, phi), or of every node,
         (node, lobe, mu, theta, phi), for ``node=None``; divided by ``solid_angle`` (per theta_o row)
-        when given. One Dr.Jit gather from the slot-major totals (no host transpose)."""
+        when given. One Dr.Jit scatter that reads the slot-major totals in their order (each
+        total once, consecutively) and writes the (lobe, mu) rows (no host transpose)."""
         lay, mod = self.lay, self.mod
         n_mu, per = len(self.mu), lay.n_theta * lay.n_phi
         UInt32, F64 = mod.UInt32, mod.Float64
         nodes = range(self.nodes) if node is None else [node]
-        size = lay.n_lobes * n_mu * per
-        o = dr.arange(UInt32, len(nodes) * size)
-        if node is None:
-            nd = o // size
-            o = o - nd * size
-        else:
-            nd = UInt32(node)
-        lobe_mu = o // per
-        b = o - lobe_mu * per
-        lobe = lobe_mu // n_mu
-        k = lobe_mu - lobe * n_mu
+        size = lay.n_lobes * n_mu * per                       # histogram entries of one node
+        i = dr.arange(UInt32, len(nodes) * size)              # (node, bin, mu) in the totals' order
+        nd_out = i // size if node is None else UInt32(0)
+        rem = i - nd_out * size if node is None else i
+        s = rem // n_mu                                       # the bin (slot < n_bins)
+        k = rem - s * n_mu
+        lobe = s // per
+        b = s - lobe * per
+        nd = nd_out if node is None else UInt32(node)
         rays = F64(np.maximum(self.node_rays, 1).astype(np.float64))
-        h = dr.gather(F64, self._acc, ((nd * lay.n_slots + lobe * per + b) * n_mu + k)) / dr.gather(F64, rays, nd)
+        src = (nd * lay.n_slots + s) * n_mu + k
+        h = dr.gather(F64, self._acc, src) / dr.gather(F64, rays, nd)
         if solid_angle is not None:
             sa = F64(np.ascontiguousarray(solid_angle, dtype=np.float64))
             h = h / dr.gather(F64, sa, b // lay.n_phi)
+        out = dr.empty(F64, len(nodes) * size)
+        dr.scatter(out, h, nd_out * size + (lobe * n_mu + k) * per + b)
+        h = out
         shape = (lay.n_lobes, n_mu, lay.n_theta, lay.n_phi)
         return np.asarray(h, dtype=np.float64).reshape(shape if node is not None else (self.nodes, *shape))
 
