@@ -237,6 +237,38 @@ def test_tally_equals_a_float64_sum_of_the_traced_paths():
     assert max_error(mus[:8] + (0.505,) + mus[9:]) > 1e-4     # negative control: mu_a 0.5 off by 1 %
 
 
+def test_tally_second_moments_equal_a_float64_sum_of_squares():
+    """The per-group sums of squares behind energy_stderr (integer copies per SIMD lane, summed
+    exactly) against a float64 sum of (w exp(-mu L))^2 over the same traced paths: agree to 3e-5
+    relative, twice the attenuation chain's float32 bound (squaring doubles a relative error),
+    where the group holds more than the squares' resolution."""
+    from fiberlab import backend
+    from fiberlab.grid import LOBES
+    from fiberlab.simulator import tracer
+    from fiberlab.simulator.tally import Tally
+
+    mod = backend.arrays("llvm")
+    lay = tracer.Layout(len(LOBES), 20, 40)
+    mus = (0.0, 0.003, 0.006, 0.015, 0.03, 0.06, 0.12, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
+    paths = tracer.trace_batch(mod, 0, 1 << 16, 2468, 0.6, ETA, 0.3, fl.deg(2), lay)
+    slot = np.asarray(paths.slot)
+    w = np.asarray(paths.w, dtype=np.float64)
+    L = np.asarray(paths.L, dtype=np.float64)
+    group = np.where(slot < lay.n_bins, slot // (lay.n_theta * lay.n_phi), lay.n_lobes + slot - lay.n_bins)
+
+    def max_error(mu_list):
+        tally = Tally(mod, lay, mu_list)
+        tally.add(paths)
+        ref = np.zeros((lay.n_lobes + len(tracer.LOSS_CAUSES), len(mus)))
+        for k, mu in enumerate(mus):
+            np.add.at(ref[:, k], group, (w * np.exp(-mu * L)) ** 2)
+        held = ref > 1e-9 * ref.max(axis=0)
+        return np.max(np.abs(tally.squares - ref)[held] / ref[held])
+
+    assert max_error(mus) < 3e-5
+    assert max_error(mus[:8] + (0.505,) + mus[9:]) > 1e-4     # negative control: mu_a 0.5 off by 1 %
+
+
 def test_attenuations_square_only_exact_doublings():
     """exp(-mu_k dL) is squared from mu_k / 2 only where that is exactly in the list; the paper's 14
     values need 3 exponentials; each agrees with a float64 exponential to the float32 rounding of
