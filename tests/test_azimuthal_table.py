@@ -89,7 +89,7 @@ def test_weighted_sums_are_the_sums_of_the_lookups(interpolation):
     W_rows, W_cols = rng.uniform(0, 1, (3, td.size)), rng.uniform(0, 1, (4, phi.size))
     PHI, TD = np.meshgrid(phi, td)              # lookups (row r, column j)
     for p in (1, 2, 3):
-        got = table.weighted_sums(p, W_rows, np.cos(td), W_cols, phi)
+        got = table.weighted_sums({p: W_rows}, np.cos(td), W_cols, phi)
         vals = table.orders_at([p], Float64(PHI.ravel()), dr.cos(Float64(TD.ravel())))[p]
         for ch, v in enumerate(vals):
             N = np.asarray(v).reshape(td.size, phi.size)
@@ -97,8 +97,12 @@ def test_weighted_sums_are_the_sums_of_the_lookups(interpolation):
             ref = W_rows @ N @ W_cols.T
             assert np.abs(got[:, :, ch] - ref).max() <= 1e-12 * ref.max(), (p, ch)
     # negative control: the columns' weights applied to the wrong lookups differ
-    wrong = table.weighted_sums(2, W_rows, np.cos(td), W_cols, phi + 0.5)
-    assert np.abs(wrong - table.weighted_sums(2, W_rows, np.cos(td), W_cols, phi)).max() > 1e-3 * np.abs(wrong).max()
+    both = table.weighted_sums({2: W_rows, 3: 2.0 * W_rows}, np.cos(td), W_cols, phi)
+    one = [table.weighted_sums({p: W_rows}, np.cos(td), W_cols, phi) for p in (2, 3)]
+    assert np.abs(both - (one[0] + 2.0 * one[1])).max() <= 1e-12 * both.max()
+    # negative control: the columns' weights applied to the wrong lookups differ
+    wrong = table.weighted_sums({2: W_rows}, np.cos(td), W_cols, phi + 0.5)
+    assert np.abs(wrong - one[0]).max() > 1e-3 * np.abs(wrong).max()
 
 
 def test_tail_matches_residual_energy():

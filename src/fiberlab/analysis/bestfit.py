@@ -28,6 +28,7 @@ coarse-to-fine grid search over (cone, ln sigma), all lobes and absorption value
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -88,6 +89,24 @@ def longitudinal_rows(cone: np.ndarray, sigma: np.ndarray, grid: LatLong, subrow
     return np.asarray(means, dtype=np.float64).reshape(n, grid.n_theta)
 
 
+def _coarse_candidates():
+    """The coarse search grid (cone, log sigma): axes and (COARSE) meshes."""
+    cc = np.linspace(-0.5 * math.pi, 0.5 * math.pi, COARSE[0])
+    ls = np.linspace(math.log(SIGMA_RANGE[0]), math.log(SIGMA_RANGE[1]), COARSE[1])
+    C, L = np.meshgrid(cc, ls, indexing="ij")
+    return cc, ls, C, L
+
+
+@functools.lru_cache(maxsize=8)
+def _coarse_rows(n_phi: int, n_theta: int, backend: str) -> np.ndarray:
+    """:func:`longitudinal_rows` of every coarse candidate on the grid: the same for every
+    simulation on it, so computed once (read-only)."""
+    _, _, C, L = _coarse_candidates()
+    rows = longitudinal_rows(C.ravel(), np.exp(L.ravel()), LatLong(n_phi, n_theta), backend=backend)
+    rows.setflags(write=False)
+    return rows
+
+
 @dataclass
 class BestFit:
     """The fitted lobes of one simulation: cone angle and width per (mu_a, fitted lobe), and the
@@ -126,8 +145,9 @@ def fit_separable(sim_S: np.ndarray, azimuthal: np.ndarray, deon_image: np.ndarr
     power = (S.sum(axis=-1) * w).sum(axis=-1)                   # (mu, 3)
     fitted = power > 0
 
-    def objective(M, a_, b_):                                   # M (..., n_theta) broadcast with a_, b_
-        return (w * (M * M * b_ - 2.0 * M * a_)).sum(axis=-1)
+    def objective(M, a_, b_):       # sum_theta w (M^2 b - 2 M a): M (..., cand, theta), a_, b_ (..., theta)
+        return (np.einsum("...ct,...t->...c", M * M, w * b_, optimize=True)
+                - 2.0 * np.einsum("...ct,...t->...c", M, w * a_, optimize=True))
 
     # identical fits (same a, b and start: e.g. R, which no absorption changes, at every mu_a of
     # one simulation) are run once: (mu, 3) -> (unique, 1), scattered back after the search
@@ -143,17 +163,15 @@ def fit_separable(sim_S: np.ndarray, azimuthal: np.ndarray, deon_image: np.ndarr
 
     lo_s, hi_s = math.log(SIGMA_RANGE[0]), math.log(SIGMA_RANGE[1])
     # coarse grid, shared by every lobe: one M row per candidate
-    cc = np.linspace(-0.5 * math.pi, 0.5 * math.pi, COARSE[0])
-    ls = np.linspace(lo_s, hi_s, COARSE[1])
-    C, L = np.meshgrid(cc, ls, indexing="ij")
-    Mc = longitudinal_rows(C.ravel(), np.exp(L.ravel()), grid, backend=backend)       # (cand, theta)
-    obj = objective(Mc[None, None], a[:, :, None], b[:, :, None])                    # (mu, 3, cand)
+    cc, ls, C, L = _coarse_candidates()
+    Mc = _coarse_rows(grid.n_phi, grid.n_theta, backend)                               # (cand, theta)
+    obj = objective(Mc, a, b)                                                          # (unique, 1, cand)
     best = np.argmin(obj, axis=-1)
     cone, lsig = C.ravel()[best], L.ravel()[best]
     best_obj = np.take_along_axis(obj, best[..., None], axis=-1)[..., 0]
     # the profile's own moments as a second start; keep whichever is better
     M0 = longitudinal_rows(c0.ravel(), s0.ravel(), grid, backend=backend).reshape(n_u, 1, -1)
-    o0 = objective(M0, a, b)
+    o0 = objective(M0[:, :, None], a, b)[..., 0]
     take = o0 < best_obj
     cone, lsig, best_obj = np.where(take, c0, cone), np.where(take, np.log(s0), lsig), np.minimum(o0, best_obj)
     # zoom: a ZOOM_POINTS^2 grid around the best, shrinking by 2.5 per level
@@ -167,7 +185,7 @@ def fit_separable(sim_S: np.ndarray, azimuthal: np.ndarray, deon_image: np.ndarr
         cand_l = np.clip(lsig[..., None] + dl[..., None] * V.ravel(), lo_s, hi_s)
         M = longitudinal_rows(cand_c.ravel(), np.exp(cand_l.ravel()), grid, backend=backend)
         M = M.reshape(n_u, 1, -1, grid.n_theta)
-        o = objective(M, a[:, :, None], b[:, :, None])
+        o = objective(M, a, b)
         k = np.argmin(o, axis=-1)
         ok = np.take_along_axis(o, k[..., None], axis=-1)[..., 0] < best_obj
         cone = np.where(ok, np.take_along_axis(cand_c, k[..., None], axis=-1)[..., 0], cone)

@@ -318,49 +318,55 @@ class AzimuthalTable:
             out[p] = chans
         return out
 
-    def weighted_sums(self, p: int, row_weights, cos_d: np.ndarray, col_weights, phi: np.ndarray) -> np.ndarray:
-        """sum_{r, j} row_weights[a, r] col_weights[b, j] N_p(phi[j], cos_d[r]) per channel: an
-        array (a, b, channels), float64, from the float64 table values (the interpolant of
+    def weighted_sums(self, row_weights: dict, cos_d: np.ndarray, col_weights, phi: np.ndarray) -> np.ndarray:
+        """sum over the orders p of ``row_weights`` = {p: W_p} of
+        sum_{r, j} W_p[a, r] col_weights[b, j] N_p(phi[j], cos_d[r]), per channel: an array
+        (a, b, channels), float64, from the float64 table values (the interpolant of
         :meth:`orders_at`, without its clamp at 0, which only touches the far tails of the cubic).
 
         The interpolation is linear in the table values, so a weighted sum of lookups is the table
-        contracted with the summed interpolation weights: (W_rows R) T (W_cols Phi)^T, with R and
-        Phi the sparse row and phi weights of each lookup. That gives the suite's bin averages
-        (weights: the sub-samples of a bin) at the cost of the table's size, not of one lookup per
-        sub-sample, order and channel. row_weights (a, len(cos_d)), col_weights (b, len(phi)):
-        dense or scipy sparse."""
-        if p not in self.grids:
-            raise KeyError(f"order {p} is not tabulated (quadrature orders: {self.quadrature_orders})")
-        n_phi, n_cos = self.grids[p]
+        contracted with the summed interpolation weights: (W_p R) T_p (col_weights Phi)^T, with R
+        and Phi the sparse row and phi weights of each lookup (shared by the orders of one grid).
+        That gives the suite's bin averages (weights: the sub-samples of a bin) at the cost of the
+        table's size, not of one lookup per sub-sample, order and channel. W_p (a, len(cos_d)),
+        col_weights (b, len(phi)): dense or scipy sparse."""
         n_mu = len(self.mu_a)
-        # rows: the stored row index (ghost row 0 included) and weight of each lookup
         s = np.sqrt(0.25 + 2.0 * np.clip(np.asarray(cos_d, dtype=np.float64).ravel(), 0.0, 1.0)) - 0.5
-        t = s * (n_cos - 1.0)
-        k = np.clip(np.floor(t), 0.0, n_cos - 2.0)
-        f = t - k
-        k = k.astype(np.int64)
-        if self.interpolation == "cubic":
-            idx, wts = [k + m for m in range(4)], _catmull_rom(f)
-        else:
-            idx, wts = [k + 1, k + 2], (1.0 - f, f)
-        n_r = s.size
-        R = sparse.csr_matrix((np.concatenate(wts), (np.tile(np.arange(n_r), len(idx)), np.concatenate(idx))),
-                              shape=(n_r, n_cos + 2))
-        # phi: linear between the nodes of |wrap(phi)| in [0, pi]
         x = np.abs(np.remainder(np.asarray(phi, dtype=np.float64).ravel() + math.pi, 2.0 * math.pi) - math.pi)
-        u = x * ((n_phi - 1) / math.pi)
-        j = np.clip(np.floor(u), 0.0, n_phi - 2.0)
-        fu = u - j
-        j = j.astype(np.int64)
-        n_c = x.size
-        Phi = sparse.csr_matrix((np.concatenate([1.0 - fu, fu]), (np.tile(np.arange(n_c), 2), np.concatenate([j, j + 1]))),
-                                shape=(n_c, n_phi))
-        left = sparse.csr_matrix(row_weights) @ R                               # (a, stored rows)
-        right = sparse.csr_matrix(col_weights) @ Phi                            # (b, n_phi)
-        i = self.orders.index(p)
-        out = np.empty((left.shape[0], right.shape[0], n_mu))
-        for ch in range(n_mu):          # per channel block (stored rows, n_phi): no copy of the table
-            out[:, :, ch] = (right @ (left @ self._blocks[i * n_mu + ch]).T).T
+        cols = sparse.csr_matrix(col_weights)
+        rows_of, right_of, out = {}, {}, None
+        for p, W in row_weights.items():
+            if p not in self.grids:
+                raise KeyError(f"order {p} is not tabulated (quadrature orders: {self.quadrature_orders})")
+            n_phi, n_cos = self.grids[p]
+            if n_cos not in rows_of:      # stored row (ghost row 0 included) and weight of each lookup
+                t = s * (n_cos - 1.0)
+                k = np.clip(np.floor(t), 0.0, n_cos - 2.0)
+                f = t - k
+                k = k.astype(np.int64)
+                if self.interpolation == "cubic":
+                    idx, wts = [k + m for m in range(4)], _catmull_rom(f)
+                else:
+                    idx, wts = [k + 1, k + 2], (1.0 - f, f)
+                rows_of[n_cos] = sparse.csr_matrix(
+                    (np.concatenate(wts), (np.tile(np.arange(s.size), len(idx)), np.concatenate(idx))),
+                    shape=(s.size, n_cos + 2))
+            if n_phi not in right_of:     # linear between the nodes of |wrap(phi)| in [0, pi]
+                u = x * ((n_phi - 1) / math.pi)
+                j = np.clip(np.floor(u), 0.0, n_phi - 2.0)
+                fu = u - j
+                j = j.astype(np.int64)
+                Phi = sparse.csr_matrix((np.concatenate([1.0 - fu, fu]),
+                                         (np.tile(np.arange(x.size), 2), np.concatenate([j, j + 1]))),
+                                        shape=(x.size, n_phi))
+                right_of[n_phi] = (cols @ Phi).T.tocsr()                  # (n_phi, b)
+            left = sparse.csr_matrix(W) @ rows_of[n_cos]                  # (a, stored rows)
+            right = right_of[n_phi]
+            if out is None:
+                out = np.zeros((left.shape[0], right.shape[1], n_mu))
+            i = self.orders.index(p)
+            for ch in range(n_mu):      # per channel block (stored rows, n_phi): no copy of the table
+                out[:, :, ch] += (left @ self._blocks[i * n_mu + ch]) @ right
         return out
 
     def tail_at(self, cos_d) -> list:

@@ -156,22 +156,23 @@ class _Factors:
         ms = {p: _separable_m(model, p, theta_i, fine1) for p in range(3, P + 2)}
         cos_r = np.cos(theta_d)
         col_mean = sparse.kron(sparse.eye(g.n_phi), np.full((1, k), 1.0 / k), format="csr")   # (n_phi, n_c)
+        sub_rows = (np.arange(n_r) // k, np.arange(n_r))          # (bin, sub-row) of each sub-row
         self.S = {}
         for name, ps in (("TRRT", [3]), ("rest", list(range(4, P + 1)))):
             rows = np.zeros((n_r, g.n_phi, n_mu))
             tab = [p for p in ps if p in tabulated]
             quad = [p for p in ps if p not in tabulated]
-            for p in tab:           # M_p(sub-row) x the sub-column mean of N_p, as a contraction
-                row_w = sparse.csr_matrix((ms[p], (np.arange(n_r), np.arange(n_r))), shape=(n_r, n_r))
-                rows += table.weighted_sums(p, row_w, cos_r, col_mean, phi_c)
             if quad:
                 terms = [(p, azimuthal_variance(p, f.beta), ms[p]) for p in quad]
                 rows += azimuthal_columns(terms, theta_d, g.n_phi, f.eta, mus, model.n_nodes)
             if name == "rest":      # the closed-form remainder of the orders > P, uniform in phi
                 tail = tail_energy_rows(P + 1, theta_d, f.eta, mus, model.n_nodes)
                 rows += (ms[P + 1] / (2.0 * math.pi))[:, None, None] * tail[:, None, :]
-            # >= 0: the contraction sums the cubic's far-tail undershoots that each lookup clamps
-            self.S[name] = np.maximum(rows.reshape(g.n_theta, k, g.n_phi, n_mu).mean(axis=1), 0.0)
+            bins = rows.reshape(g.n_theta, k, g.n_phi, n_mu).mean(axis=1)
+            if tab:                 # the bin mean of M_p(sub-row) x N_p, as a contraction of the table
+                weights = {p: sparse.csr_matrix((ms[p] / k, sub_rows), shape=(g.n_theta, n_r)) for p in tab}
+                bins += table.weighted_sums(weights, cos_r, col_mean, phi_c)
+            self.S[name] = np.maximum(bins, 0.0)
 
 
 _CACHE: dict = {}
