@@ -139,14 +139,32 @@ for _k in range(1, 11):
 del _k
 
 
+#: relative truncation error allowed in the float32 series of I0 (1/32 of float32's half ulp)
+_F32_SERIES_TOLERANCE = 2.0 ** -30
+
+
+def _f32_series_terms(ax_max: float) -> int:
+    """Terms of the float32 I0 series that reach _F32_SERIES_TOLERANCE for every ax <= ax_max: the
+    terms (ax^2/4)^k / (k!)^2 fall faster than geometrically once k^2 > ax^2/4, so the first k
+    whose term is below the tolerance / 2 bounds the rest (I0 >= 1); at most the full 16 (ax <= 8)."""
+    t, k, term = 0.25 * ax_max * ax_max, 0, 1.0
+    while k < len(_F32_SERIES):
+        k += 1
+        term *= t / (k * k)
+        if term < 0.5 * _F32_SERIES_TOLERANCE and t / ((k + 1) ** 2) <= 0.5:
+            return k
+    return len(_F32_SERIES)
+
+
 def i0e_f32_factors(ax, ax_max=None):
     """(f, s) with i0e(ax) = f e^s for float32 arrays, ax >= 0: series below 8 (f = I0(ax), s = -ax;
     error < 2e-9 relative), Hankel above (f = e^-ax I0(ax), s = 0; < 2e-8). f is in [0.13, 428], so
     a caller that has an exponential anyway folds s into it and needs no log. ``ax_max``: a bound on
     ax known to the caller (a number); below the switch the Hankel branch, which no lane would take,
-    is not computed (the same values)."""
+    is not computed, and the series stops at the terms ax_max needs (:func:`_f32_series_terms`)."""
     if ax_max is not None and ax_max < _F32_SWITCH:
-        return _horner(ax * ax * (1.0 / (_F32_SWITCH * _F32_SWITCH)), _F32_SERIES), -ax
+        terms = _f32_series_terms(ax_max)
+        return _horner(ax * ax * (1.0 / (_F32_SWITCH * _F32_SWITCH)), _F32_SERIES[:terms]), -ax
     big = ax >= _F32_SWITCH
     xs = dr.select(big, _F32_SWITCH, ax)
     xb = dr.select(big, ax, _F32_SWITCH)
