@@ -166,3 +166,32 @@ def test_gauss_legendre_cached_and_read_only():
     assert special.gauss_legendre(70)[0] is a[0]
     with pytest.raises(ValueError):
         a[0][0] = 1.0
+
+
+@pytest.mark.parametrize("bound", [0.3, 0.57, 1.12, 2.0, 4.0, 7.5])
+def test_bounded_f32_i0_series_is_as_accurate_as_the_full_one(bound):
+    """A known bound on the argument shortens the float32 I0 series (constant-width M) without
+    losing accuracy: truncation <= 2^-30 relative (float64 sums), and the float32 values agree with
+    the full 16-term series to 1 ulp and with the float64 I0 as closely as the full series does.
+    Negative control: one term fewer misses the tolerance for the small bounds, where the count is
+    the minimal one."""
+    k = special._f32_series_terms(bound)
+    x = np.linspace(0.0, bound, 4001)
+    exact = np.i0(x)
+
+    def truncated(n):
+        return sum(special._F32_SERIES[j] * (x / 8.0) ** (2 * j) for j in range(n))
+
+    assert np.max(np.abs(truncated(k) / exact - 1.0)) <= 2.0 ** -30
+    if bound < 2.0:
+        assert np.max(np.abs(truncated(k - 1) / exact - 1.0)) > 2.0 ** -30
+    ax = Float(x.astype(np.float32))
+    short, s_short = special.i0e_f32_factors(ax, bound)
+    full, s_full = special.i0e_f32_factors(ax)
+    short, full = np.asarray(short, dtype=np.float64), np.asarray(full, dtype=np.float64)
+    np.testing.assert_array_equal(np.asarray(s_short), np.asarray(s_full))
+    assert np.max(np.abs(short - full) / full) <= 2.0 ** -23
+    x32 = np.asarray(ax, dtype=np.float64)
+    err_short = np.max(np.abs(short / np.i0(x32) - 1.0))
+    err_full = np.max(np.abs(full / np.i0(x32) - 1.0))
+    assert err_short <= max(err_full, 2.0 ** -23)
