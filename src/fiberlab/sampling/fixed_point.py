@@ -385,9 +385,9 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
             cone_c, v_c = dr.select(sel, cone, cone_c), dr.select(sel, v, v_c)
     # the fixed-point scheme materialises the lane constants here, for its loop and the final
     # azimuth, exit direction and eval + pdf. The explicit scheme draws, evaluates and takes the pdf
-    # in one kernel: its eval + pdf shares the incident angles, the proxy level and the probability
-    # table's interpolation with the draw (common subexpressions), and the lane constants never
-    # go through memory (measured: 3703 operations in two kernels -> 3267 in one, +5 % samples/s)
+    # in one kernel: its eval + pdf shares the incident angles, the proxy level and what depends on
+    # theta_i alone with the draw (common subexpressions), and the lane constants never go through
+    # memory (docs/sampling.md "Speed")
     if scheme != "explicit":
         _evaluate(p_sel, g, std_n, cone_c, v_c, theta_i, phi_i, h, *lane[7:10])
     lane = lane + (cone_c, v_c)
