@@ -36,9 +36,9 @@ MEASURES = ("rel_l1", "rmse", "energy_error", "peak_error", "width_error")
 LOBES_TOTAL = tuple(LOBES) + ("total",)
 
 
-def _with_total(S: np.ndarray) -> np.ndarray:
-    """(..., lobe, theta, phi) → (..., lobe + 1, theta, phi) with the lobe sum appended."""
-    return np.concatenate([S, S.sum(axis=-3, keepdims=True)], axis=-3)
+def _with_total_profile(prof: np.ndarray) -> np.ndarray:
+    """(..., lobe, theta) → (..., lobe + 1, theta) with the lobe sum appended."""
+    return np.concatenate([prof, prof.sum(axis=-2, keepdims=True)], axis=-2)
 
 
 def longitudinal_profile(S: np.ndarray, grid: LatLong) -> np.ndarray:
@@ -86,15 +86,20 @@ def measure_images(S_test: np.ndarray, S_ref: np.ndarray, grid: LatLong | None =
         raise ValueError(f"image shapes differ: {S_test.shape} vs {S_ref.shape}")
     if grid is None:
         grid = LatLong(S_ref.shape[-1], S_ref.shape[-2])
-    T, R = _with_total(S_test), _with_total(S_ref)
-    dO = grid.solid_angle[:, None]
-    e_test = (T * dO).sum(axis=(-2, -1))
-    e_ref = (R * dO).sum(axis=(-2, -1))
-    diff = T - R
+    # the lobes' sums over phi and pixel sums first, the "total" appended to those small arrays:
+    # one pass over each image and over the difference (the same sums as on the full images)
+    dO = grid.solid_angle
+    diff = S_test - S_ref
+    diff_total = diff.sum(axis=-3)
+    abs_l1 = np.concatenate([np.einsum("...tp,t->...", np.abs(diff), dO),
+                             np.einsum("...tp,t->...", np.abs(diff_total), dO)[..., None]], axis=-1)
+    sq = np.concatenate([np.einsum("...tp,...tp,t->...", diff, diff, dO),
+                         np.einsum("...tp,...tp,t->...", diff_total, diff_total, dO)[..., None]], axis=-1)
+    pt, pr = (_with_total_profile(longitudinal_profile(X, grid)) for X in (S_test, S_ref))
+    e_test, e_ref = pt.sum(axis=-1), pr.sum(axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        rel_l1 = np.where(e_ref > 0, (np.abs(diff) * dO).sum(axis=(-2, -1)) / e_ref, np.nan)
-    rmse = np.sqrt((diff ** 2 * dO).sum(axis=(-2, -1)) / (4 * np.pi))
-    pt, pr = longitudinal_profile(T, grid), longitudinal_profile(R, grid)
+        rel_l1 = np.where(e_ref > 0, abs_l1 / e_ref, np.nan)
+    rmse = np.sqrt(sq / (4 * np.pi))
     theta = grid.theta
     peak = profile_peak(pt, theta) - profile_peak(pr, theta)
     width = profile_width(pt, theta) - profile_width(pr, theta)
