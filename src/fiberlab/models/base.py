@@ -33,6 +33,29 @@ def sum_lobes(per_lobe: dict[str, list]) -> list:
     return total
 
 
+def sub_sample_indices(UInt, n_theta: int, k_theta: int, n_phi: int, k_phi: int):
+    """For every sub-sample of a lat-long image, ordered (theta bin, phi bin, theta sub-sample, phi
+    sub-sample) so that each bin's points are contiguous (one block sum per bin): its index into
+    the theta sub-samples (n_theta x k_theta, row-major) and into the phi sub-samples
+    (n_phi x k_phi). Dr.Jit arrays computed in the kernel: no host array of every point."""
+    i = dr.arange(UInt, n_theta * n_phi * k_theta * k_phi)
+    rest = i // k_phi
+    j_phi = i - rest * k_phi
+    row = rest // k_theta
+    j_theta = rest - row * k_theta
+    b_theta = row // n_phi
+    b_phi = row - b_theta * n_phi
+    return b_theta * k_theta + j_theta, b_phi * k_phi + j_phi
+
+
+def sub_sample_points(Float, th: np.ndarray, ph: np.ndarray):
+    """(theta_o, phi) Dr.Jit arrays of every sub-sample in :func:`sub_sample_indices`' order, from
+    th (n_theta, k_theta) and ph (n_phi, k_phi), the sub-sample angles per bin."""
+    it, ip = sub_sample_indices(dr.uint32_array_t(Float), *th.shape, *ph.shape)
+    return (dr.gather(Float, Float(np.ascontiguousarray(th).ravel()), it),
+            dr.gather(Float, Float(np.ascontiguousarray(ph).ravel()), ip))
+
+
 class FiberModel:
     """Base class: a far-field BCSDF S(theta_i, theta_o, phi) summed over lobes.
 
@@ -102,24 +125,13 @@ class FiberModel:
         in sin theta), which is what the simulator's histogram estimates; set supersample=1 for
         the value at the bin centre.
         """
-        theta_i, g, k, TH, PH = self.image_points(theta_i, resolution, supersample)
-        F = self.Float
-        vals = self.lobes(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()))
-        return self.image_from_values(vals, g, k, theta_i)
-
-    def image_points(self, theta_i, resolution, supersample):
-        """(theta_i, grid, k, TH, PH) of :meth:`image`: the (theta_o, phi) of every sub-sample as
-        arrays of shape (n_theta, n_phi, k, k). Points are ordered (theta bin, phi bin, theta sub,
-        phi sub), so each bin's k^2 points are contiguous and its average is one block sum inside
-        the kernel (k^2 less data to numpy)."""
         theta_i, g, th, ph = self._image_grid(theta_i, resolution, supersample)
-        k = th.shape[1]
-        shape = (g.n_theta, g.n_phi, k, k)
-        return (theta_i, g, k, np.broadcast_to(th[:, None, :, None], shape),
-                np.broadcast_to(ph[None, :, None, :], shape))
+        TH, PH = sub_sample_points(self.Float, th, ph)
+        vals = self.lobes(dr.full(self.Float, theta_i, dr.width(TH)), TH, PH)
+        return self.image_from_values(vals, g, th.shape[1], theta_i)
 
     def image_from_values(self, vals: dict[str, list], g: LatLong, k: int, theta_i: float) -> xr.Dataset:
-        """The :meth:`image` Dataset from per-lobe values at :meth:`image_points` (bin averages)."""
+        """The :meth:`image` Dataset from per-lobe values at :func:`sub_sample_points` (bin averages)."""
         n_mu = len(self.fiber.mu_a)
         S = np.zeros((len(LOBES), n_mu, g.n_theta, g.n_phi))
         for li, name in enumerate(LOBES):

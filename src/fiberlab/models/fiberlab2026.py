@@ -55,7 +55,7 @@ from ..lobes.rough_reflection import rough_reflection, rough_reflection_energy
 from ..special import TINY_DENOMINATOR, gauss_legendre
 from ..simulator import simulate_incidences
 from ..frame import angles
-from .base import sum_lobes
+from .base import sub_sample_indices, sub_sample_points, sum_lobes
 from .nonseparable import V_MIN, NonSeparable
 
 __all__ = ["FiberLab2026", "SimulatedEnergies", "energy_nodes", "CORE_STEP", "CORE_EDGE", "GRAZING_STEPS", "CUTOFF_NODES", "RAYS_PER_NODE",
@@ -523,26 +523,24 @@ class FiberLab2026(NonSeparable):
     def image(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
         """:meth:`FiberModel.image` with the lobe weights of this one theta_i (two energy nodes
         simulated, not the whole table)."""
-        theta_i, g, k, TH, PH = self.image_points(theta_i, resolution, supersample)
-        n_phi, shape = g.n_phi, TH.shape
-        ph = PH[0, :, 0, :]                                     # (n_phi, k): the phi sub-samples
+        theta_i, g, th, ph = self._image_grid(theta_i, resolution, supersample)
+        k = th.shape[1]
         F = self.Float
-        UInt = dr.uint32_array_t(F)
+        i_theta, i_phi = sub_sample_indices(dr.uint32_array_t(F), g.n_theta, k, g.n_phi, k)
+        TH, PH = dr.gather(F, F(th.ravel()), i_theta), dr.gather(F, F(ph.ravel()), i_phi)
         # n_p(phi) at this theta_i on the image's phi sub-samples only (the h-quadrature, no table),
         # normalised by its own integral; every lane reads its column's value
         E = self.energies_table.at(theta_i)[:, :, 0]
         prof, A = self.profiles_by_quadrature(theta_i, ph.ravel())
-        column = np.broadcast_to((np.arange(n_phi)[:, None] * k + np.arange(k)[None, :])[None, :, None, :], shape)
-        col = UInt(column.ravel().astype(np.uint32))
         W = np.zeros_like(E)
         W[:4] = np.where(A > TINY_DENOMINATOR, E[:4] / np.maximum(A, TINY_DENOMINATOR), 0.0)
         W[4] = E[4] / (2.0 * math.pi)
-        profiles = {p: [dr.gather(F, F(v), col) for v in chans] for p, chans in prof.items()}
+        profiles = {p: [dr.gather(F, F(v), i_phi) for v in chans] for p, chans in prof.items()}
         geometry = {}
         for p in FITTED_GEOMETRY:
             cone, v = self.fitted_geometry(p, theta_i)
             geometry[p] = (float(cone[0]), float(v[0]))
-        vals = self.lobes_2026(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()), weights=W,
+        vals = self.lobes_2026(dr.full(F, theta_i, dr.width(TH)), TH, PH, weights=W,
                                profiles=profiles, geometry=geometry)
         del vals["R"]                                           # R: its own, finer theta_o sub-samples
         S = self.image_from_values(vals, g, k, theta_i)["S"].values.copy()
@@ -559,11 +557,9 @@ class FiberLab2026(NonSeparable):
         k_t = int(min(R_IMAGE_MAX_SUB, max(k, math.ceil(R_IMAGE_PER_BETA * (math.pi / n_theta) / self.fiber.beta))))
         theta_i, g, th, _ = self._image_grid(theta_i, resolution, k_t)
         _, _, _, ph = self._image_grid(theta_i, resolution, k)
-        shape = (n_theta, n_phi, k_t, k)
-        TH = np.broadcast_to(th[:, None, :, None], shape)
-        PH = np.broadcast_to(ph[None, :, None, :], shape)
         F = self.Float
-        r = self.reflection(F(np.full(TH.size, theta_i)), F(TH.ravel()), F(PH.ravel()))
+        TH, PH = sub_sample_points(F, th, ph)
+        r = self.reflection(dr.full(F, theta_i, dr.width(TH)), TH, PH)
         r = dr.block_sum(r, k_t * k) * (1.0 / (k_t * k))
         return np.asarray(r, dtype=np.float64).reshape(n_theta, n_phi)
 
