@@ -22,6 +22,9 @@ Layout and interpolation
   sigma_p = sqrt(v_N)) moves across phi as theta_d changes, by ~1.3 (p - 1) rad per unit
   cos theta_d: linear rows must keep that shift <= ~0.1 sigma_p per row, Catmull-Rom <= ~0.4 sigma_p
   (3x fewer rows, twice the gathers). Both sets of weights sum to 1 (row energies interpolate).
+* Both interpolations are linear in the table values, so a weighted sum of many lookups (a bin
+  average of the suite's images) is the table contracted with the summed interpolation weights
+  (:meth:`AzimuthalTable.weighted_sums`, float64, sparse weights), without a lookup per point.
 * float32 tables store each row as uint64 words holding the nodes (j, j + 1): one 64-bit gather per
   phi pair (a lookup of 3 channels x 7 orders is ~40 % of an evaluation; 64-bit gathers cut it by
   ~25 %).

@@ -15,9 +15,14 @@ table) with the structure of the bins made explicit:
   d'Eon 2011's constant one (one function of theta_o per order, shared by every model of the family).
 * columns: N_p of an order the table does not hold is averaged over each column *exactly*
   (:func:`fiberlab.lobes.bin_average.azimuthal_columns`: the normal CDF per quadrature node)
-  instead of at k points; tabulated orders are read at the k sub-column points (the table's own
-  accuracy, as :meth:`image`). R, TT and TRT, whose geometry may depend on phi (nonsep), keep k
-  sub-columns, M at each sub-column centre times the sub-column average of N_p.
+  instead of at k points; tabulated orders are averaged over the k sub-column points (the table's
+  own accuracy, as :meth:`image`). R, TT and TRT, whose geometry may depend on phi (nonsep), keep k
+  sub-columns, M at each sub-column centre times the sub-column average of N_p. For the tabulated
+  orders of TRRT and rest, the average over a bin's k x k sub-samples of M_p(sub-row) N_p is a
+  weighted sum of table lookups, and the table's interpolation is linear in its values: it is
+  computed as the table contracted with the summed interpolation weights
+  (:meth:`~fiberlab.lobes.azimuthal_table.AzimuthalTable.weighted_sums`), at the cost of the
+  table's size rather than of a lookup per sub-sample, order and channel.
 * sharing: the azimuthal factors (N_R, N_TT, N_TRT on the sub-grid, the TRRT and rest lobes, which
   are d'Eon 2011's for every model of the family) depend on the material, theta_i and the grid
   only, so deon2011, nonsep, nonsep_printed and the best fit's azimuthal image compute them once per
@@ -92,7 +97,8 @@ def _row_slope(N: np.ndarray, theta: np.ndarray) -> np.ndarray:
     at the ends, in N's precision."""
     d = np.empty_like(N)
     w = (theta[2:] - theta[:-2]).astype(N.dtype)
-    d[1:-1] = (N[2:] - N[:-2]) / w.reshape((-1,) + (1,) * (N.ndim - 1))
+    np.subtract(N[2:], N[:-2], out=d[1:-1])                   # in place: N is (sub-rows, sub-columns, ...)
+    np.divide(d[1:-1], w.reshape((-1,) + (1,) * (N.ndim - 1)), out=d[1:-1])
     d[0] = (N[1] - N[0]) / N.dtype.type(theta[1] - theta[0])
     d[-1] = (N[-1] - N[-2]) / N.dtype.type(theta[-1] - theta[-2])
     return d
