@@ -127,7 +127,7 @@ class FiberModel:
         """
         theta_i, g, th, ph = self._image_grid(theta_i, resolution, supersample)
         TH, PH = sub_sample_points(self.Float, th, ph)
-        vals = self.lobes(dr.full(self.Float, theta_i, dr.width(TH)), TH, PH)
+        vals = self.lobes(dr.opaque(self.Float, theta_i, dr.width(TH)), TH, PH)
         return self.image_from_values(vals, g, th.shape[1], theta_i)
 
     def image_from_values(self, vals: dict[str, list], g: LatLong, k: int, theta_i: float) -> xr.Dataset:

@@ -540,7 +540,7 @@ class FiberLab2026(NonSeparable):
         for p in FITTED_GEOMETRY:
             cone, v = self.fitted_geometry(p, theta_i)
             geometry[p] = (float(cone[0]), float(v[0]))
-        vals = self.lobes_2026(dr.full(F, theta_i, dr.width(TH)), TH, PH, weights=W,
+        vals = self.lobes_2026(dr.opaque(F, theta_i, dr.width(TH)), TH, PH, weights=W,
                                profiles=profiles, geometry=geometry)
         del vals["R"]                                           # R: its own, finer theta_o sub-samples
         S = self.image_from_values(vals, g, k, theta_i)["S"].values.copy()
@@ -559,7 +559,7 @@ class FiberLab2026(NonSeparable):
         _, _, _, ph = self._image_grid(theta_i, resolution, k)
         F = self.Float
         TH, PH = sub_sample_points(F, th, ph)
-        r = self.reflection(dr.full(F, theta_i, dr.width(TH)), TH, PH)
+        r = self.reflection(dr.opaque(F, theta_i, dr.width(TH)), TH, PH)
         r = dr.block_sum(r, k_t * k) * (1.0 / (k_t * k))
         return np.asarray(r, dtype=np.float64).reshape(n_theta, n_phi)
 
