@@ -13,17 +13,14 @@ time. It also reports how far this checkout's eval, pdf and sample outputs are f
 """
 from __future__ import annotations
 
-import argparse
 import importlib
 import resource
-import shutil
 import statistics
-import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
+
+from ab_checkout import arguments, base_package
 
 
 def _cpu() -> float:
@@ -39,28 +36,17 @@ def _timed(fn) -> tuple[float, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("base", type=Path, help="the other checkout (its src/fiberlab is imported under another name)")
-    ap.add_argument("rounds", type=int, nargs="?", default=5)
-    args = ap.parse_args()
-    src = args.base / "src" / "fiberlab"
-    if not (src / "__init__.py").is_file():
-        sys.exit(f"error: no src/fiberlab in {args.base}")
-    tmp = Path(tempfile.mkdtemp(prefix="eval_sample_ab_"))
-    try:
-        # the package's imports are relative, so a copy under another name is a second, separate package
-        shutil.copytree(src, tmp / "fiberlab_base", ignore=shutil.ignore_patterns("__pycache__"))
-        sys.path.insert(0, str(tmp))
+    args = arguments(__doc__, "rounds", 5, threads=False)
+    with base_package(args.base) as base:
         import fiberlab as here
-        base = importlib.import_module("fiberlab_base")
         import drjit as dr
         import mitsuba as mi
-        from fiberlab.tools.bench import EVAL_MATERIAL as m, _eval_directions
+        from fiberlab.tools.bench import EVAL_MATERIAL as m, eval_directions
 
         mi.set_variant("llvm_ad_rgb")
         ne, ns = 1 << 22, 1 << 20
-        wi_np, wo_np = _eval_directions(ne, seed=2023)
-        ws_np, _ = _eval_directions(ns, seed=2024)
+        wi_np, wo_np = eval_directions(ne, seed=2023)
+        ws_np, _ = eval_directions(ns, seed=2024)
         rng = np.random.default_rng(7)
         u_np = rng.random((6, ns), dtype=np.float32)
         hair = mi.load_dict({"type": "hair", "longitudinal_roughness": m["beta"], "azimuthal_roughness": m["beta"],
@@ -130,8 +116,6 @@ def main() -> None:
             worst[name] = max(worst.get(name, 0.0), rel)
         print("outputs, 2^18 pairs / samples, max relative difference this vs base (values >= 1e-3 of the largest): "
               + ", ".join(f"{k} {v:.2e}" for k, v in worst.items()))
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -10,39 +10,23 @@ checks that both give bit-identical sums, sums of squares and histograms.
 """
 from __future__ import annotations
 
-import argparse
 import importlib
-import shutil
-import sys
-import tempfile
-import time
-from pathlib import Path
 
 import numpy as np
 
-PAPER_MU_A = (0.0, 0.003, 0.006, 0.015, 0.03, 0.06, 0.12, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
+from ab_checkout import arguments, base_package
+from fiberlab.tools.bench import PAPER_MU_A
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("base", type=Path, help="the other checkout (its src/fiberlab is imported under another name)")
-    ap.add_argument("pairs", type=int, nargs="?", default=8)
-    ap.add_argument("--threads", type=int, default=0, help="Dr.Jit threads (0: the default)")
-    args = ap.parse_args()
-    src = args.base / "src" / "fiberlab"
-    if not (src / "__init__.py").is_file():
-        sys.exit(f"error: no src/fiberlab in {args.base}")
-    tmp = Path(tempfile.mkdtemp(prefix="tally_ab_"))
-    try:
-        shutil.copytree(src, tmp / "fiberlab_base", ignore=shutil.ignore_patterns("__pycache__"))
-        sys.path.insert(0, str(tmp))
+    args = arguments(__doc__, "pairs", 8)
+    with base_package(args.base) as base:
         import drjit as dr
 
         import fiberlab as here
         from fiberlab import backend
         from fiberlab.grid import LOBES, LatLong
         from fiberlab.simulator import tracer
-        importlib.import_module("fiberlab_base")
         if args.threads:
             dr.set_thread_count(args.threads)
         tallies = {"base": importlib.import_module("fiberlab_base.simulator.tally").Tally,
@@ -79,8 +63,6 @@ def main() -> None:
         b, t = np.array(times["base"]), np.array(times["this"])
         print(f"base / this, median of {args.pairs} pairs: tally kernel {np.median(b[:, 0] / t[:, 0]):.3f}   "
               f"histogram read-out {np.median(b[:, 1] / t[:, 1]):.3f}   results bit-identical: {same}")
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":

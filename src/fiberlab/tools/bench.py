@@ -126,7 +126,7 @@ def _print(out, line: str) -> None:
         out.print(line)
 
 
-def _eval_directions(n: int, seed: int):
+def eval_directions(n: int, seed: int):
     """n random pairs (wi, wo) of unit vectors, float32, in fiberlab's fiber frame (axis +x); wi has
     z >= 0 (Mitsuba's hair wants si.wi in the front hemisphere of its local frame, whose z is ours)."""
     import numpy as np
@@ -157,7 +157,7 @@ def bench_eval(rays: int, out, repeats: int = 3) -> dict:
     m = EVAL_MATERIAL
     fib = Fiber(eta=m["eta"], beta=m["beta"], alpha=deg(m["alpha_deg"]), mu_a=m["sigma_a"])
     n = int(min(max(rays, 1 << 20), 1 << 22))
-    wi_np, wo_np = _eval_directions(n, seed=2023)
+    wi_np, wo_np = eval_directions(n, seed=2023)
     previous = mi.variant()
     mi.set_variant("llvm_ad_rgb")
     try:
@@ -249,7 +249,7 @@ def bench_sample(rays: int, out, repeats: int = 3) -> dict:
     m = EVAL_MATERIAL
     fib = Fiber(eta=m["eta"], beta=m["beta"], alpha=deg(m["alpha_deg"]), mu_a=m["sigma_a"])
     n = int(min(max(rays, 1 << 16), 1 << 20))
-    wi_np, _ = _eval_directions(n, seed=2024)
+    wi_np, _ = eval_directions(n, seed=2024)
     rng = np.random.default_rng(7)
     previous = mi.variant()
     mi.set_variant("llvm_ad_rgb")
