@@ -206,23 +206,29 @@ def test_same_seed_is_bit_identical_on_any_thread_count(threads):
         assert np.array_equal(ref[name].values, other[name].values), name
 
 
+def _traced_batch(seed: int):
+    """One traced batch of 2^16 paths (rough, tilted; 20 x 40 bins) with the paper's 14 mu_a, for
+    the tally tests: (arrays module, layout, mu_a, paths, and slot, w, L as numpy float64)."""
+    from fiberlab import backend
+    from fiberlab.grid import LOBES
+    from fiberlab.simulator import tracer
+
+    mod = backend.arrays("llvm")
+    lay = tracer.Layout(len(LOBES), 20, 40)
+    mus = (0.0, 0.003, 0.006, 0.015, 0.03, 0.06, 0.12, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
+    paths = tracer.trace_batch(mod, 0, 1 << 16, seed, 0.6, ETA, 0.3, fl.deg(2), lay)
+    return (mod, lay, mus, paths, np.asarray(paths.slot), np.asarray(paths.w, dtype=np.float64),
+            np.asarray(paths.L, dtype=np.float64))
+
+
 def test_tally_equals_a_float64_sum_of_the_traced_paths():
     """The fixed-point tally (per-group scales, attenuations by squaring) against a plain float64
     sum of w exp(-mu L) over the same traced paths: every slot holding more than the tally's
     resolution (2^-62 n of the group's largest contribution, here ~1e-13) agrees to 1e-5 relative
     (float32 rounding of one attenuation chain, 6 squarings at most: <= ~4e-6)."""
-    from fiberlab import backend
-    from fiberlab.grid import LOBES
-    from fiberlab.simulator import tracer
     from fiberlab.simulator.tally import Tally
 
-    mod = backend.arrays("llvm")
-    lay = tracer.Layout(len(LOBES), 20, 40)
-    mus = (0.0, 0.003, 0.006, 0.015, 0.03, 0.06, 0.12, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
-    paths = tracer.trace_batch(mod, 0, 1 << 16, 12345, 0.6, ETA, 0.3, fl.deg(2), lay)
-    slot = np.asarray(paths.slot)
-    w = np.asarray(paths.w, dtype=np.float64)
-    L = np.asarray(paths.L, dtype=np.float64)
+    mod, lay, mus, paths, slot, w, L = _traced_batch(12345)
 
     def max_error(mu_list):
         tally = Tally(mod, lay, mu_list)
@@ -242,18 +248,10 @@ def test_tally_second_moments_equal_a_float64_sum_of_squares():
     exactly) against a float64 sum of (w exp(-mu L))^2 over the same traced paths: agree to 3e-5
     relative, twice the attenuation chain's float32 bound (squaring doubles a relative error),
     where the group holds more than the squares' resolution."""
-    from fiberlab import backend
-    from fiberlab.grid import LOBES
     from fiberlab.simulator import tracer
     from fiberlab.simulator.tally import Tally
 
-    mod = backend.arrays("llvm")
-    lay = tracer.Layout(len(LOBES), 20, 40)
-    mus = (0.0, 0.003, 0.006, 0.015, 0.03, 0.06, 0.12, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
-    paths = tracer.trace_batch(mod, 0, 1 << 16, 2468, 0.6, ETA, 0.3, fl.deg(2), lay)
-    slot = np.asarray(paths.slot)
-    w = np.asarray(paths.w, dtype=np.float64)
-    L = np.asarray(paths.L, dtype=np.float64)
+    mod, lay, mus, paths, slot, w, L = _traced_batch(2468)
     group = np.where(slot < lay.n_bins, slot // (lay.n_theta * lay.n_phi), lay.n_lobes + slot - lay.n_bins)
 
     def max_error(mu_list):
