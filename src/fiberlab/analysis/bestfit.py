@@ -161,9 +161,9 @@ def fit_separable(sim_S: np.ndarray, azimuthal: np.ndarray, deon_image: np.ndarr
     b = b.reshape(n_mu * 3, -1)[first][:, None]
     c0, s0 = c0_all.reshape(-1)[first][:, None], s0_all.reshape(-1)[first][:, None]
 
-    lo_s, hi_s = math.log(SIGMA_RANGE[0]), math.log(SIGMA_RANGE[1])
     # coarse grid, shared by every lobe: one M row per candidate
     cc, ls, C, L = _coarse_candidates()
+    lo_s, hi_s = ls[0], ls[-1]                                  # the log sigma range (linspace's exact ends)
     Mc = _coarse_rows(grid.n_phi, grid.n_theta, backend)                               # (cand, theta)
     obj = objective(Mc, a, b)                                                          # (unique, 1, cand)
     best = np.argmin(obj, axis=-1)
