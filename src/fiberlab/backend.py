@@ -1,4 +1,4 @@
-"""Choosing and checking the Dr.Jit backend.
+"""Choosing and checking the Dr.Jit backend, and the settings native libraries read at import.
 
 Dr.Jit's LLVM backend loads a shared libLLVM at run time. Debian 12 preinstalls libLLVM 15/16,
 which abort the whole process (``Cannot select ... fminimum``) on kernels that use min/max; libLLVM
@@ -39,7 +39,21 @@ def configure() -> None:
         os.environ["DRJIT_LIBLLVM_PATH"] = path
 
 
+def configure_numpy() -> None:
+    """Turn off NumPy's transparent-huge-page advice unless the environment already sets it.
+
+    NumPy asks the kernel for huge pages (``madvise(MADV_HUGEPAGE)``) on every array of 4 MB and
+    more. Where the kernel's THP defrag policy is ``madvise`` (``/sys/kernel/mm/transparent_hugepage/
+    defrag``), a page fault in such an array may stall in direct memory compaction, and the stalls
+    grow as a long-running process fragments memory: the suite's metrics pass repeated on one trace
+    spent 0.3, 3.9, then 5.4 s of system time per call (docs/benchmarks.md). ``NUMPY_MADVISE_HUGEPAGE``
+    is NumPy's documented switch, read when NumPy is imported; processes started from this one (the
+    suite's workers) inherit it."""
+    os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+
+
 configure()
+configure_numpy()
 
 
 def cuda_available() -> bool:
