@@ -22,3 +22,29 @@ def test_import_sets_numpys_huge_page_switch_off():
 @pytest.mark.parametrize("choice", ["1", "0"])
 def test_import_keeps_the_users_own_huge_page_choice(choice):
     assert _import_fiberlab(NUMPY_MADVISE_HUGEPAGE=choice) == choice
+
+
+REUSE_PROBE = """
+import resource, sys
+from fiberlab.backend import retain_freed_memory     # first: NumPy then loads without huge pages
+import numpy as np
+took = retain_freed_memory() if sys.argv[1] == 'retain' else None
+a = np.ones(8 << 20); del a                      # 64 MB, freed
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+b = np.ones(8 << 20)
+print(took, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_retained_memory_is_reused_without_page_faults_and_the_default_faults_again():
+    faults = {}
+    for mode in ("retain", "default"):
+        out = subprocess.run([sys.executable, "-c", REUSE_PROBE, mode], capture_output=True, text=True,
+                             check=True).stdout.split()
+        faults[mode] = int(out[1])
+        if mode == "retain":
+            assert out[0] == "True"
+    pages = (64 << 20) // 4096
+    assert faults["retain"] < pages // 20            # the freed block's pages, reused
+    assert faults["default"] > pages // 2            # control: a fresh mapping faults its pages in

@@ -52,6 +52,31 @@ def configure_numpy() -> None:
     os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 
+#: glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
+
+
+def retain_freed_memory() -> bool:
+    """Let the C library's malloc keep freed memory for reuse instead of handing it back to the
+    kernel; True where that took effect (glibc's ``mallopt``), False elsewhere.
+
+    glibc serves every block of more than 32 MB (and, below that, of more than its adaptive
+    threshold) from a fresh ``mmap`` region and unmaps it on free, so each of the metrics pass's
+    large NumPy temporaries (tens of MB per image) faults in all its pages again and the kernel
+    zeroes them: about 1 s of system time in a 2.5 s image at beta 0.0025 (docs/benchmarks.md).
+    With mmap off and the heap never trimmed, the same pages are reused; the cost is that the
+    process keeps its peak memory. Meant for long-lived workers (the suite's, ``bench grid``), not
+    for a library imported into someone else's program."""
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+
+
 configure()
 configure_numpy()
 

@@ -28,6 +28,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..analysis.measures import LOBES_TOTAL, MEASURES, combine_halves, noise_floor
+from ..backend import retain_freed_memory
 from ..errors import FiberlabError
 from ..fiber import check_rays
 from . import store as st
@@ -138,7 +139,11 @@ def _error_text(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}{where}".replace("\n", " ")
 
 
-def _set_threads(drjit_threads: Optional[int]) -> None:
+def _prepare_worker(drjit_threads: Optional[int]) -> None:
+    """A worker's process settings: Dr.Jit's thread count, and freed memory kept for reuse
+    (fiberlab.backend.retain_freed_memory: the metrics pass allocates the same large temporaries
+    task after task)."""
+    retain_freed_memory()
     if drjit_threads:
         import drjit as dr
 
@@ -151,7 +156,7 @@ def run_task(store_path, task: Task, mu_a, rays: int, metrics: Optional[Metrics]
     """Simulate one task and write it: chunks first, then the completion marker. Returns the
     marker. An exception in the computation gives a marker with status failed and the error; an
     exception while writing propagates (Dask retries the task)."""
-    _set_threads(drjit_threads)
+    _prepare_worker(drjit_threads)
     try:
         arrays, seconds = simulate_task(task, mu_a, rays)
     except Exception as e:  # the task's own failure: recorded, the run goes on
@@ -177,7 +182,7 @@ def run_task(store_path, task: Task, mu_a, rays: int, metrics: Optional[Metrics]
 def fill_metrics(store_path, task: Task, mu_a, metrics: Metrics, drjit_threads: Optional[int] = None) -> dict:
     """The metrics of a done task, from its stored simulation; rewrites its marker with metrics
     true (or with the metrics error). Returns the marker."""
-    _set_threads(drjit_threads)
+    _prepare_worker(drjit_threads)
     marker = st.read_marker(store_path, task.key) or {}
     if marker.get("status") != "done":
         raise FiberlabError(f"task {task.key} is not done; cannot fill its metrics")
@@ -189,7 +194,7 @@ def fill_metrics(store_path, task: Task, mu_a, metrics: Metrics, drjit_threads: 
         st.write_marker(store_path, task.key, marker)
         return marker
     st.write_task(store_path, task.index, {"metrics": values})
-    marker.update(metrics=True, metrics_filled=st._now())
+    marker.update(metrics=True, metrics_filled=st.timestamp())
     marker.pop("metrics_error", None)
     st.write_marker(store_path, task.key, marker)
     return marker

@@ -104,13 +104,14 @@ def _skeleton(grid: SuiteGrid, rays: int) -> tuple[xr.Dataset, dict]:
     ds["metrics"].attrs.update(long_name="model vs simulation, per measure (NaN until computed)")
     ds["seed"].attrs.update(long_name="seed of the first half (0 = task not written)")
     ds["rays"].attrs.update(long_name="rays of the whole task, both halves (0 = task not written)")
-    ds.attrs.update(kind=KIND, version=__version__, created=_now(), grid=grid.to_json(), rays=int(rays),
+    ds.attrs.update(kind=KIND, version=__version__, created=timestamp(), grid=grid.to_json(), rays=int(rays),
                     resolution=list(DEFAULT_RESOLUTION), seeds="sha256 of the task's float64 coordinates, "
                     "see fiberlab.suite.grid.task_seed")
     return ds, encoding
 
 
-def _now() -> str:
+def timestamp() -> str:
+    """Now in UTC, ISO 8601 to the second (the store's attributes and the task markers)."""
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
@@ -235,7 +236,7 @@ def new_marker(task: Task, status: str, **fields) -> dict:
     from ..version import __version__
 
     m = {"status": status, "coords": task.coords, "version": __version__, "host": socket.gethostname(),
-         "pid": os.getpid(), "finished": _now(), "metrics": False}
+         "pid": os.getpid(), "finished": timestamp(), "metrics": False}
     m.update(fields)
     return m
 

@@ -388,12 +388,14 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     import drjit as dr
 
     from ..analysis.metrics import MODELS, model_metrics, supersample_for
+    from ..backend import retain_freed_memory
     from ..fiber import Fiber, deg
     from ..models import get
     from ..simulator import simulate
     from ..suite.runner import cpu_count
 
     point_models = [m for m in MODELS if m not in GRID_POINTS_SKIP]
+    retain_freed_memory()                                     # as the suite's workers do
     workers = cpu_count()
     threads = dr.thread_count()
     dr.set_thread_count(1)
