@@ -44,22 +44,25 @@ import time
 
 import drjit as dr
 import numpy as np
+from scipy.special import ndtr
 
 from .. import backend as _backend
 from ..fiber import Fiber
 from ..grid import LOBES, LatLong
 from ..lobes.longitudinal import longitudinal_scattering
-from ..lobes.longitudinal_moments import geometry_from_moments
+from ..lobes.longitudinal_moments import NARROW_STD, geometry_from_moments
 from ..lobes.azimuthal import attenuation, azimuthal_scattering_sum, azimuthal_variance, smooth_reflection_azimuth
 from ..lobes.rough_reflection import rough_reflection, rough_reflection_energy
 from ..special import TINY_DENOMINATOR, gauss_legendre
 from ..simulator import simulate_incidences
-from ..frame import angles
+from ..frame import angles, wrap_pi
+from ..lobes.bin_average import azimuthal_columns
 from .base import sub_sample_indices, sub_sample_points, sum_lobes
 from .nonseparable import V_MIN, NonSeparable
 
 __all__ = ["FiberLab2026", "SimulatedEnergies", "energy_nodes", "CORE_STEP", "CORE_EDGE", "GRAZING_STEPS", "CUTOFF_NODES", "RAYS_PER_NODE",
-           "DENSE_NODES", "ENERGY_SEED", "SAMPLED_ORDERS", "THETA_MAX", "FITTED_GEOMETRY", "TT_FIT_RAMP", "R_NODES", "R_IMAGE_PER_BETA", "R_IMAGE_MAX_SUB",
+           "DENSE_NODES", "ENERGY_SEED", "SAMPLED_ORDERS", "THETA_MAX", "FITTED_GEOMETRY", "SHAPE_PHI", "SHAPE_THETA",
+           "SHAPE_BINS", "SHAPE_RAYS", "SHAPE_SEED", "SHAPE_MIN_POWER", "RATIO_MAX", "RATIO_SUB", "shape_mu_a", "R_NODES", "R_IMAGE_PER_BETA", "R_IMAGE_MAX_SUB",
            "simulated_energies"]
 
 #: node spacing of the energy table for |theta_i| < CORE_EDGE, and steps from there to THETA_MAX
@@ -81,11 +84,23 @@ ENERGY_SEED = 2026
 PROFILE_BINS = 720
 #: a lobe's profile moments are kept where it holds at least this fraction of the power (channel mean)
 PROFILE_MIN_ENERGY = 1e-3
-#: lobes whose longitudinal geometry (cone, width) is fitted to the node simulations' profiles:
-#: TRT everywhere; TT from |theta_i| = TT_FIT_RAMP[1] on, blended with nonsep's non-separable TT
-#: geometry (which is better at moderate incidence) linearly in |theta_i| over TT_FIT_RAMP
+#: lobes whose shape is the shape tally's (:class:`SimulatedEnergies`): the longitudinal geometry
+#: (cone, width) per azimuth bin, and the azimuthal profile (TT: the tallied one; TRT: d'Eon's N_p
+#: times the tallied-to-d'Eon ratio per azimuth bin)
 FITTED_GEOMETRY = (1, 2)
-TT_FIT_RAMP = (0.8, 1.0)
+#: the shape tally: a second simulation per node, one absorption channel (:func:`shape_mu_a`),
+#: SHAPE_RAYS paths, seed SHAPE_SEED + node index, imaged at SHAPE_PHI x SHAPE_THETA bins (phi, theta_o);
+#: the scattering is symmetric in phi <-> -phi, so the SHAPE_PHI bins fold to SHAPE_BINS bins of |phi|
+SHAPE_PHI, SHAPE_THETA = 64, 180
+SHAPE_BINS = SHAPE_PHI // 2
+SHAPE_RAYS = 50_000
+SHAPE_SEED = ENERGY_SEED + 1000
+#: a folded azimuth bin's theta_o moments count where it holds at least this fraction of its lobe's
+#: power (the others are interpolated from their neighbours in phi)
+SHAPE_MIN_POWER = 2e-3
+#: TRT's azimuthal correction: the tallied power of a bin over d'Eon's, capped at RATIO_MAX; its
+#: integral against N_TRT on SHAPE_PHI x RATIO_SUB columns
+RATIO_MAX, RATIO_SUB = 20.0, 8
 #: Gauss-Legendre nodes of the derived R lobe (:func:`~fiberlab.lobes.rough_reflection.rough_reflection`;
 #: node count against error measured in docs/fiberlab2026.md §2.5)
 R_NODES = 4
@@ -120,6 +135,36 @@ def energy_nodes(alpha: float = 0.0) -> np.ndarray:
     return nodes
 
 
+def shape_mu_a(fiber: Fiber) -> float:
+    """The absorption coefficient of the shape tally: the median of the fiber's channels (the
+    lobes' shapes change slowly with mu_a; their energies are tallied per channel)."""
+    return float(np.median(np.asarray(fiber.mu_a, dtype=np.float64)))
+
+
+def _fill_bins(values: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """values at the folded azimuth bins where ``ok``, linear in |phi| between them (constant beyond)."""
+    c = (np.arange(values.size) + 0.5)
+    return np.interp(c, c[ok], values[ok])
+
+
+def bin_profile(values: np.ndarray, abs_phi: np.ndarray) -> np.ndarray:
+    """values (..., SHAPE_BINS) at the folded azimuth bins' centres read at |phi| (numpy): linear
+    between the centres, constant beyond the outer ones (the kernels' rule, :meth:`FiberLab2026.shape_lookup`)."""
+    nb = values.shape[-1]
+    w = np.clip(np.asarray(abs_phi, dtype=np.float64) * (nb / math.pi) - 0.5, 0.0, nb - 1.0)
+    j = np.clip(np.floor(w), 0, nb - 2).astype(np.int64)
+    f = w - j
+    return values[..., j] * (1.0 - f) + values[..., j + 1] * f
+
+
+def _lerp_nodes(a: np.ndarray, j: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """a (..., node) read at fractional positions between nodes j - 1 and j: linear where both are
+    finite, the finite one where only one is, NaN where neither."""
+    lo, hi = a[..., j - 1], a[..., j]
+    both = (1.0 - f) * lo + f * hi
+    return np.where(np.isfinite(lo) & np.isfinite(hi), both, np.where(np.isfinite(lo), lo, hi))
+
+
 class SimulatedEnergies:
     """E_p(theta_i) per lobe and channel, measured by the simulator at :func:`energy_nodes`
     (RAYS_PER_NODE paths each, seed ENERGY_SEED + node index; the nodes of one request in one
@@ -134,9 +179,11 @@ class SimulatedEnergies:
     so far).
     """
 
-    def __init__(self, fiber: Fiber, rays: int = RAYS_PER_NODE, seed: int = ENERGY_SEED, backend: str = "llvm"):
+    def __init__(self, fiber: Fiber, rays: int = RAYS_PER_NODE, seed: int = ENERGY_SEED, backend: str = "llvm",
+                 shape_rays: int = SHAPE_RAYS):
         self.fiber = fiber
         self.rays = int(rays)
+        self.shape_rays = int(shape_rays)
         self.seed = int(seed)
         self.backend = _backend.plain(backend)
         self.theta = energy_nodes(fiber.alpha)
@@ -149,6 +196,15 @@ class SimulatedEnergies:
         #: normalised); NaN where the lobe holds < PROFILE_MIN_ENERGY
         self.profile_mean = np.full((len(LOBES), nodes), np.nan)
         self.profile_std = np.full((len(LOBES), nodes), np.nan)
+        #: the shape tally per lobe of FITTED_GEOMETRY, folded azimuth bin and node: the lobe's power
+        #: fraction in the bin (summing to 1 over bins), and its power-weighted mean and std of theta_o
+        #: (bins holding < SHAPE_MIN_POWER interpolated from their neighbours); NaN where the lobe
+        #: holds < PROFILE_MIN_ENERGY
+        n_fit = len(FITTED_GEOMETRY)
+        self.shape_power = np.full((n_fit, SHAPE_BINS, nodes), np.nan)
+        self.shape_mean = np.full_like(self.shape_power, np.nan)
+        self.shape_std = np.full_like(self.shape_power, np.nan)
+        self.shape_mu_a = shape_mu_a(fiber)
         self.seconds = 0.0
         self._lock = threading.Lock()
 
@@ -171,7 +227,45 @@ class SimulatedEnergies:
                 self._profile_moments(k, S[j])
                 self.stderr[:, :, k] = stderr[j]
                 self.loss[:, k] = loss[j]
+            f = self.fiber
+            shape_fiber = Fiber(eta=f.eta, beta=f.beta, alpha=f.alpha, mu_a=[self.shape_mu_a], microfacets=f.microfacets)
+            ds = simulate_incidences(shape_fiber, [float(self.theta[k]) for k in todo], rays=self.shape_rays,
+                                     seeds=[SHAPE_SEED + self.seed - ENERGY_SEED + k for k in todo],
+                                     resolution=(SHAPE_PHI, SHAPE_THETA), backend=self.backend)
+            S = ds["S"].values[:, :, 0]                              # (node, lobe, theta, phi)
+            for j, k in enumerate(todo):
+                self._shape_moments(k, S[j])
             self.seconds += time.perf_counter() - t0
+
+    def _shape_moments(self, k: int, S: np.ndarray) -> None:
+        """shape_power / shape_mean / shape_std of node k from its (lobe, theta_o, phi) shape image."""
+        g = LatLong(SHAPE_PHI, SHAPE_THETA)
+        n = SHAPE_BINS
+        for s, li in enumerate(FITTED_GEOMETRY):
+            P = S[li] * g.solid_angle[:, None]
+            P = P[:, n:] + P[:, :n][:, ::-1]                          # fold phi <-> -phi: bin b is |phi| in [b, b + 1] pi / n
+            pw = P.sum(axis=0)
+            total = float(pw.sum())
+            if total < PROFILE_MIN_ENERGY:
+                continue
+            ok = pw >= SHAPE_MIN_POWER * total
+            w = P / np.maximum(pw, 1e-300)
+            m = (w * g.theta[:, None]).sum(axis=0)
+            var = (w * (g.theta[:, None] - m) ** 2).sum(axis=0) - (math.pi / SHAPE_THETA) ** 2 / 12.0
+            sd = np.sqrt(np.maximum(var, (0.1 * math.pi / SHAPE_THETA) ** 2))
+            self.shape_power[s, :, k] = pw / total
+            self.shape_mean[s, :, k] = _fill_bins(m, ok)
+            self.shape_std[s, :, k] = _fill_bins(sd, ok)
+
+    def shape_at(self, theta_i):
+        """(power, mean, std), each (len(FITTED_GEOMETRY), SHAPE_BINS, len(theta_i)), of the shape
+        tally at incidences theta_i (numpy, linear between nodes; a node without the lobe gives way
+        to its neighbour; NaN where neither holds it)."""
+        t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
+        j = np.clip(np.searchsorted(self.theta, t), 1, self.theta.size - 1)
+        self.ensure(np.concatenate([j - 1, j]))
+        f = np.clip((t - self.theta[j - 1]) / (self.theta[j] - self.theta[j - 1]), 0.0, 1.0)
+        return tuple(_lerp_nodes(a, j, f) for a in (self.shape_power, self.shape_mean, self.shape_std))
 
     def _profile_moments(self, k: int, S: np.ndarray) -> None:
         """profile_mean / profile_std of node k from its (lobe, channel, theta_o, phi) image."""
@@ -240,9 +334,20 @@ class FiberLab2026(NonSeparable):
         self.energies_table = simulated_energies(self.fiber, backend)
         self._weights = None
         self._weight_arrays = {}
-        self._geometry_tables = None
-        self._geometry_arrays = {}
+        self._shape_dense = None
+        self._shape_arrays = {}
         self.r_nodes = R_NODES
+
+    @property
+    def iterated_orders(self) -> tuple:
+        """TT and TRT: their geometry (the shape tally's, per azimuth bin) depends on phi alone."""
+        return FITTED_GEOMETRY
+
+    @property
+    def azimuth_first_orders(self) -> tuple:
+        """TT and TRT: the explicit sampler draws their azimuth first (at theta_d = -theta_i) and
+        theta_o from M_p(phi, .)."""
+        return FITTED_GEOMETRY
 
     def describe(self) -> dict:
         return {"energy_nodes": int(self.energies_table.theta.size), "rays_per_node": RAYS_PER_NODE, "n_nodes": self.n_nodes}
@@ -273,10 +378,15 @@ class FiberLab2026(NonSeparable):
         tab, quad = self.profile_orders()
         out = {}
         for p in tab:
-            out.update(self.table.orders_at([p], phi, dr.cos(td[p])))
+            if p != 1:
+                out.update(self.table.orders_at([p], phi, dr.cos(td[p])))
         for p in quad:
-            out[p] = azimuthal_scattering_sum([(p, azimuthal_variance(p, f.beta), None)], phi, td[p], f.eta,
-                                              list(f.mu_a), self.n_nodes)
+            if p != 1:
+                out[p] = azimuthal_scattering_sum([(p, azimuthal_variance(p, f.beta), None)], phi, td[p], f.eta,
+                                                  list(f.mu_a), self.n_nodes)
+        n_tt, ratio = self.shape_lookup(theta_i, phi, ("n1", "ratio2"))
+        out[1] = [n_tt] * n
+        out[2] = [v * ratio for v in out[2]]
         out[0] = [smooth_reflection_azimuth(phi, td[0], f.eta)] * n
         return out
 
@@ -307,8 +417,10 @@ class FiberLab2026(NonSeparable):
             A[p] = [0.5 * float((np.asarray(x, dtype=np.float64) * ws).sum()) for x in a]
         return out, A
 
-    def profile_integrals(self, theta_i: np.ndarray) -> np.ndarray:
-        """int N_p(phi, theta_d,p) dphi, shape (4, channel, len(theta_i)) for p = 0..3: exact for the
+    def profile_integrals(self, theta_i: np.ndarray, shapes: dict | None = None) -> np.ndarray:
+        """int n_p(phi) dphi as the kernels evaluate it, shape (4, channel, len(theta_i)) for p =
+        0..3: TT 1 (the tallied profile is a density), TRT int N_TRT ratio dphi (``shapes``: the
+        :meth:`shape_tables` at theta_i); R and TRRT int N_p(phi, theta_d,p) dphi, exact for the
         tabulated orders (the trapezoid rule on the table's own phi nodes, where it is linear), the
         Gauss-Legendre sum 1/2 sum_k w_k A(p, h_k) for the others and for R (1/2 int F dh)."""
         f = self.fiber
@@ -337,6 +449,9 @@ class FiberLab2026(NonSeparable):
             a = a if p else [a] * n_mu
             for c in range(n_mu):
                 out[p, c] = 0.5 * (np.asarray(a[c], dtype=np.float64).reshape(H.shape) * ws).sum(axis=1)
+        shapes = self.shape_tables(t) if shapes is None else shapes
+        out[1] = 1.0
+        out[2] = shapes["Z2"]
         return out
 
     @property
@@ -344,15 +459,15 @@ class FiberLab2026(NonSeparable):
         """E_p(theta_i) / int n_p dphi on DENSE_NODES uniform nodes of theta_i in [-pi/2, pi/2],
         (lobe, channel, node); the rest lobe's profile is 1/(2 pi)."""
         if self._weights is None:
-            self.energies_table.complete()
-            self._weights = self.weights_for(np.linspace(-0.5 * math.pi, 0.5 * math.pi, DENSE_NODES))
+            self._weights = self.weights_for(np.linspace(-0.5 * math.pi, 0.5 * math.pi, DENSE_NODES),
+                                             self.dense_shapes)
         return self._weights
 
-    def weights_for(self, theta_i) -> np.ndarray:
+    def weights_for(self, theta_i, shapes: dict | None = None) -> np.ndarray:
         """E_p(theta_i) / int n_p dphi at the incidences theta_i (numpy), (lobe, channel, len(theta_i))."""
         t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
         E = self.energies_table.at(t)
-        A = self.profile_integrals(t)
+        A = self.profile_integrals(t, shapes)
         W = np.zeros_like(E)
         W[:4] = np.where(A > TINY_DENOMINATOR, E[:4] / np.maximum(A, TINY_DENOMINATOR), 0.0)
         W[4] = E[4] / (2.0 * math.pi)
@@ -392,108 +507,135 @@ class FiberLab2026(NonSeparable):
         flat = self._dense_at(theta_i, self._weight_data(type(theta_i))[0], len(LOBES) * n_mu)
         return [flat[li * n_mu:(li + 1) * n_mu] for li in range(len(LOBES))]
 
-    # -- the fitted longitudinal geometry (TRT) -----------------------------------------------------
-    def fitted_geometry(self, p: int, theta_i) -> tuple[np.ndarray, np.ndarray]:
-        """(theta_cone, v) of lobe p fitted to the node simulations' theta_o profiles at incidences
-        theta_i (numpy): the M whose mean and std of theta_o are the profile's (interpolated
-        linearly between nodes, :func:`~fiberlab.lobes.longitudinal_moments.geometry_from_moments`);
-        nonsep's geometry where a neighbouring node's lobe holds < PROFILE_MIN_ENERGY."""
-        t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
-        mean, std = self.energies_table.profile_at(t, p)
-        ok = np.isfinite(mean) & np.isfinite(std)
-        cone = np.zeros_like(t)
-        v = np.zeros_like(t)
-        if np.any(ok):
-            cone[ok], v[ok] = geometry_from_moments(mean[ok], std[ok])
-        if not np.all(ok):
-            F64 = self.mod.Float64
-            tt = F64(t[~ok])
-            c0, v0 = NonSeparable.geometry(self, p, tt, -tt, 0.0 * tt)
-            cone[~ok] = np.asarray(c0 + 0.0 * tt, dtype=np.float64)
-            v[~ok] = np.asarray(v0 + 0.0 * tt, dtype=np.float64)
-        return cone, np.maximum(v, V_MIN)
+    # -- the shape tally's geometry and azimuthal profiles (TT, TRT) -------------------------------
+    def shape_tables(self, theta_i) -> dict:
+        """The lobes' shapes at incidences theta_i (numpy), on the folded azimuth bins' centres
+        |phi| = (b + 1/2) pi / SHAPE_BINS, arrays (len(theta_i), SHAPE_BINS), read linearly in |phi|
+        between the centres (constant beyond the outer ones) by the kernels:
 
-    def _geometry_lookup(self, p: int, theta_i):
+        * ``p`` in FITTED_GEOMETRY: (theta_cone, v) of the M whose mean and std of theta_o are the
+          shape tally's in that bin (:func:`~fiberlab.lobes.longitudinal_moments.geometry_from_moments`);
+          where the lobe holds < PROFILE_MIN_ENERGY the cone -theta_i, width max(2 beta, 0.02);
+        * ``"n1"``: TT's azimuthal density (per radian): the tallied power of the bin over its width
+          (both halves); its piecewise-linear interpolant integrates to 1 over [-pi, pi] exactly
+          (the trapezoids between the centres and the two constant ends sum to the bins' powers);
+          uniform where the lobe holds < PROFILE_MIN_ENERGY;
+        * ``"ratio2"``: TRT's correction, the tallied power of the bin over that of d'Eon's N_TRT at
+          theta_d,TRT (channels averaged, each normalised; at most RATIO_MAX; 1 without the lobe);
+        * ``"Z2"`` (channel, len(theta_i)): int N_TRT ratio dphi per channel (SHAPE_PHI x RATIO_SUB
+          columns, each N's exact column integral by the h-quadrature times the ratio at its centre).
+        """
+        f = self.fiber
+        t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
+        power, mean, std = self.energies_table.shape_at(t)
+        out = {}
+        for s_, p in enumerate(FITTED_GEOMETRY):
+            m, sd = mean[s_].T, std[s_].T
+            ok = np.isfinite(m) & np.isfinite(sd)
+            cone = np.repeat(-t[:, None], SHAPE_BINS, axis=1)
+            v = np.full_like(cone, max(2.0 * f.beta, 0.02) ** 2)
+            if np.any(ok):
+                cone[ok], v[ok] = geometry_from_moments(m[ok], sd[ok])
+            out[p] = (cone, np.maximum(v, V_MIN))
+        width = math.pi / SHAPE_BINS
+        pw = power[0].T
+        out["n1"] = np.where(np.isfinite(pw), np.nan_to_num(pw) / (2.0 * width), 0.5 / math.pi)
+        # TRT: d'Eon's N at theta_d,TRT on fine columns (exact column integrals), its bin powers
+        n_cols = SHAPE_PHI * RATIO_SUB
+        td = self.profile_theta_d(t)[2]
+        cols = azimuthal_columns([(2, azimuthal_variance(2, f.beta), None)], td, n_cols, f.eta, list(f.mu_a),
+                                 self.n_nodes) * (2.0 * math.pi / n_cols)          # (T, n_cols, channel)
+        tot = cols.sum(axis=1, keepdims=True)
+        shape = np.where(tot > TINY_DENOMINATOR, cols / np.maximum(tot, TINY_DENOMINATOR), 1.0 / n_cols).mean(axis=2)
+        bins = shape.reshape(t.size, SHAPE_PHI, RATIO_SUB).sum(axis=2)
+        dEon = bins[:, SHAPE_BINS:] + bins[:, :SHAPE_BINS][:, ::-1]
+        pw = power[1].T
+        ratio = np.where(np.isfinite(pw), np.clip(np.nan_to_num(pw) / np.maximum(dEon, TINY_DENOMINATOR), 0.0, RATIO_MAX),
+                         1.0)
+        out["ratio2"] = ratio
+        centres = -math.pi + (np.arange(n_cols) + 0.5) * (2.0 * math.pi / n_cols)
+        r_cols = bin_profile(ratio, np.abs(centres))                                  # (T, n_cols)
+        out["Z2"] = np.einsum("tkc,tk->ct", cols, r_cols)
+        return out
+
+    @property
+    def dense_shapes(self) -> dict:
+        """:meth:`shape_tables` on DENSE_NODES uniform nodes of theta_i in [-pi/2, pi/2] (the
+        complete table: every node simulated), what the kernels read."""
+        if self._shape_dense is None:
+            self.energies_table.complete()
+            self._shape_dense = self.shape_tables(np.linspace(-0.5 * math.pi, 0.5 * math.pi, DENSE_NODES))
+        return self._shape_dense
+
+    #: the rows of the kernels' shape table, in order
+    SHAPE_ROWS = ("cone1", "sd1", "cone2", "sd2", "n1", "ratio2")
+
+    def _shape_data(self, Float):
+        data = self._shape_arrays.get(Float)
+        if data is None:
+            d = self.dense_shapes
+            rows = {"cone1": d[1][0], "sd1": np.sqrt(d[1][1]), "cone2": d[2][0], "sd2": np.sqrt(d[2][1]),
+                    "n1": d["n1"], "ratio2": d["ratio2"]}
+            data = self._shape_arrays[Float] = Float(np.concatenate([rows[r].ravel() for r in self.SHAPE_ROWS]))
+            dr.eval(data)
+        return data
+
+    def shape_lookup(self, theta_i, phi, rows) -> list:
+        """The shape table's ``rows`` (names of SHAPE_ROWS) at (theta_i, |phi|): bilinear, linear in
+        theta_i on the DENSE_NODES nodes and in |phi| between the bins' centres (constant beyond)."""
         Float = type(theta_i)
         UInt = dr.uint32_array_t(Float)
-        if self._geometry_tables is None:
-            self.energies_table.complete()
-            t = np.linspace(-0.5 * math.pi, 0.5 * math.pi, DENSE_NODES)
-            self._geometry_tables = {q: self.fitted_geometry(q, t) for q in FITTED_GEOMETRY}
-        key = (p, Float)
-        data = self._geometry_arrays.get(key)
-        if data is None:
-            cone, v = self._geometry_tables[p]
-            data = self._geometry_arrays[key] = (Float(cone), Float(np.sqrt(v)))
-            dr.eval(data)
-        n = DENSE_NODES
+        data = self._shape_data(Float)
+        n, nb = DENSE_NODES, SHAPE_BINS
         u = (dr.clip(theta_i, -0.5 * math.pi, 0.5 * math.pi) + 0.5 * math.pi) * ((n - 1) / math.pi)
         i = dr.clip(dr.floor(u), 0.0, n - 2.0)
-        f = u - i
-        i = UInt(i)
-        c = dr.lerp(dr.gather(Float, data[0], i), dr.gather(Float, data[0], i + 1), f)
-        sd = dr.lerp(dr.gather(Float, data[1], i), dr.gather(Float, data[1], i + 1), f)
-        return c, dr.maximum(sd * sd, V_MIN)
-
-    @staticmethod
-    def fit_share(p: int, theta_i):
-        """How much of lobe p's geometry is the fitted one (1 for TRT; TT: 0 below |theta_i| =
-        TT_FIT_RAMP[0], 1 above TT_FIT_RAMP[1], linear between). Numbers or arrays."""
-        if p == 2:
-            return 1.0
-        lo, hi = TT_FIT_RAMP
-        a = dr.abs(theta_i) if dr.is_jit_v(theta_i) else abs(float(theta_i))
-        return dr.clip((a - lo) * (1.0 / (hi - lo)), 0.0, 1.0) if dr.is_jit_v(a) else min(max((a - lo) / (hi - lo), 0.0), 1.0)
-
-    def blend_geometry(self, p: int, fitted, theta_i, theta_o, phi):
-        """(theta_cone, v) of lobe p from its fitted geometry and nonsep's, by :meth:`fit_share`
-        (cone and std interpolated)."""
-        share = self.fit_share(p, theta_i)
-        if isinstance(share, float) and share >= 1.0:
-            return fitted
-        c_n, v_n = super().geometry(p, theta_i, theta_o, phi)
-        if isinstance(share, float) and share <= 0.0:
-            return c_n, v_n
-        c_f, v_f = fitted
-        sd = dr.lerp(dr.sqrt(v_n), dr.sqrt(v_f + 0.0 * v_n), share)
-        return dr.lerp(c_n, c_f + 0.0 * c_n, share), dr.maximum(sd * sd, V_MIN)
+        ft = u - i
+        w = dr.clip(dr.abs(wrap_pi(phi)) * (nb / math.pi) - 0.5, 0.0, nb - 1.0)
+        j = dr.clip(dr.floor(w), 0.0, nb - 2.0)
+        fp = w - j
+        base = UInt(i) * nb + UInt(j)
+        out = []
+        for r in rows:
+            k = base + self.SHAPE_ROWS.index(r) * (n * nb)
+            a0, a1 = dr.gather(Float, data, k), dr.gather(Float, data, k + 1)
+            b0, b1 = dr.gather(Float, data, k + nb), dr.gather(Float, data, k + (nb + 1))
+            out.append(dr.lerp(dr.lerp(a0, a1, fp), dr.lerp(b0, b1, fp), ft))
+        return out
 
     def geometry(self, p: int, theta_i, theta_o, phi):
-        """(theta_cone, v) of lobe p: for the lobes of FITTED_GEOMETRY the fitted geometry (a
-        function of theta_i alone, read from a DENSE_NODES table) blended with nonsep's by
-        :meth:`fit_share`; nonsep's otherwise."""
+        """(theta_cone, v) of lobe p: for TT and TRT (FITTED_GEOMETRY) the shape tally's, a function of
+        (theta_i, |phi|) read from the dense shape table; nonsep's otherwise."""
         if p in FITTED_GEOMETRY and dr.is_jit_v(theta_i):
-            return self.blend_geometry(p, self._geometry_lookup(p, theta_i), theta_i, theta_o, phi)
+            phi = phi + 0.0 * theta_i
+            cone, sd = self.shape_lookup(theta_i, phi, (f"cone{p}", f"sd{p}"))
+            return cone, dr.maximum(sd * sd, V_MIN)
         return super().geometry(p, theta_i, theta_o, phi)
 
     # -- evaluation ------------------------------------------------------------------------------------
-    def lobes_2026(self, theta_i, theta_o, phi, ms=None, weights=None, profiles=None,
-                   geometry=None, reflection=None) -> dict[str, list]:
-        """{lobe: [S per channel]} (no dr.eval: one kernel); ``ms`` = [M_0 .. M_{P+1}] if known;
-        ``weights``: (lobe, channel) numbers of :meth:`weights_for`, ``profiles``: {p: [n_p per
-        channel]} and ``geometry``: {p: (theta_cone, v)} of the fitted lobes where every lane has the
-        same theta_i (an image); else all are read from the material's tables. ``reflection``: S_R
-        if already computed."""
+    def lobes_2026(self, theta_i, theta_o, phi, ms=None, weights=None, profiles=None, reflection=None,
+                   names=("R", "TT", "TRT", "TRRT", "rest")) -> dict[str, list]:
+        """{lobe: [S per channel]} for the lobes ``names`` (no dr.eval: one kernel); ``ms`` = [M_0 ..
+        M_{P+1}] if known; ``weights``: (lobe, channel) numbers of :meth:`weights_for` and
+        ``profiles``: {p: [n_p per channel]} where every lane has the same theta_i (an image); else
+        both are read from the material's tables. ``reflection``: S_R if already computed."""
         Float = self.Float
         theta_i, theta_o, phi = Float(theta_i), Float(theta_o), Float(phi)
-        fixed = geometry or {}
 
         def M(p):
-            if ms is not None:
-                return ms[p]
-            if p in fixed:
-                cone, v = self.blend_geometry(p, (Float(fixed[p][0]), Float(fixed[p][1])), theta_i, theta_o, phi)
-                return longitudinal_scattering(v, cone + 0.0 * theta_o, theta_o)
-            return self.longitudinal(p, theta_i, theta_o, phi)
+            return ms[p] if ms is not None else self.longitudinal(p, theta_i, theta_o, phi)
         W = self.weights_at(theta_i) if weights is None else [[float(w) for w in row] for row in weights]
         N = self.azimuthal_profiles(theta_i, phi) if profiles is None else profiles
-        r = self.reflection(theta_i, theta_o, phi) if reflection is None else reflection
-        out = {"R": [r] * len(self.fiber.mu_a)}
+        out = {}
+        if "R" in names:
+            r = self.reflection(theta_i, theta_o, phi) if reflection is None else reflection
+            out["R"] = [r] * len(self.fiber.mu_a)
         for p, name in enumerate(("TT", "TRT", "TRRT"), start=1):
-            m = M(p)
-            out[name] = [m * (n * w) for n, w in zip(N[p], W[p])]
-        m_rest = M(4)
-        out["rest"] = [m_rest * w for w in W[4]]
+            if name in names:
+                m = M(p)
+                out[name] = [m * (n * w) for n, w in zip(N[p], W[p])]
+        if "rest" in names:
+            m_rest = M(4)
+            out["rest"] = [m_rest * w for w in W[4]]
         return out
 
     def reflection(self, theta_i, theta_o, phi):
@@ -521,31 +663,77 @@ class FiberLab2026(NonSeparable):
         return self.image(theta_i, resolution=resolution, supersample=supersample)
 
     def image(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
-        """:meth:`FiberModel.image` with the lobe weights of this one theta_i (two energy nodes
-        simulated, not the whole table)."""
+        """:meth:`FiberModel.image` with the lobe weights and shapes of this one theta_i (two energy
+        nodes simulated, not the whole table): TRRT and rest at k x k point samples per bin, R by
+        :meth:`reflection_image`, TT and TRT by :meth:`shaped_image`."""
         theta_i, g, th, ph = self._image_grid(theta_i, resolution, supersample)
         k = th.shape[1]
         F = self.Float
         i_theta, i_phi = sub_sample_indices(dr.uint32_array_t(F), g.n_theta, k, g.n_phi, k)
         TH, PH = dr.gather(F, F(th.ravel()), i_theta), dr.gather(F, F(ph.ravel()), i_phi)
-        # n_p(phi) at this theta_i on the image's phi sub-samples only (the h-quadrature, no table),
+        # n_TRRT(phi) at this theta_i on the image's phi sub-samples only (the h-quadrature, no table),
         # normalised by its own integral; every lane reads its column's value
         E = self.energies_table.at(theta_i)[:, :, 0]
         prof, A = self.profiles_by_quadrature(theta_i, ph.ravel())
         W = np.zeros_like(E)
-        W[:4] = np.where(A > TINY_DENOMINATOR, E[:4] / np.maximum(A, TINY_DENOMINATOR), 0.0)
+        W[3] = np.where(A[3] > TINY_DENOMINATOR, E[3] / np.maximum(A[3], TINY_DENOMINATOR), 0.0)
         W[4] = E[4] / (2.0 * math.pi)
-        profiles = {p: [dr.gather(F, F(v), i_phi) for v in chans] for p, chans in prof.items()}
-        geometry = {}
-        for p in FITTED_GEOMETRY:
-            cone, v = self.fitted_geometry(p, theta_i)
-            geometry[p] = (float(cone[0]), float(v[0]))
-        vals = self.lobes_2026(dr.opaque(F, theta_i, dr.width(TH)), TH, PH, weights=W,
-                               profiles=profiles, geometry=geometry)
-        del vals["R"]                                           # R: its own, finer theta_o sub-samples
+        profiles = {3: [dr.gather(F, F(v), i_phi) for v in prof[3]]}
+        vals = self.lobes_2026(dr.opaque(F, theta_i, dr.width(TH)), TH, PH, weights=W, profiles=profiles,
+                               names=("TRRT", "rest"))
         S = self.image_from_values(vals, g, k, theta_i)["S"].values.copy()
         S[LOBES.index("R")] = self.reflection_image(theta_i, resolution, k)[None]
+        shaped = self.shaped_image(theta_i, g, k, prof[2], E)
+        for p, name in ((1, "TT"), (2, "TRT")):
+            S[LOBES.index(name)] = shaped[p]
         return self._image_dataset(S, g, theta_i)
+
+    def shaped_image(self, theta_i: float, g: LatLong, k: int, n_trt: list, E: np.ndarray) -> dict:
+        """Bin averages {p: (channel, n_theta, n_phi)} of TT and TRT at one incidence: n_p on k
+        sub-columns per bin (TRT: d'Eon's ``n_trt`` per channel on those sub-columns, times the
+        ratio), the geometry of :meth:`shape_tables` at theta_i per sub-column, and M averaged over
+        each theta_o row: its integral over the row by the normal CDF where the lobe is narrow
+        (std < NARROW_STD, where M cos theta_o is that normal to < 1 %: rows far wider than the
+        lobe), k points uniform in sin theta_o otherwise; M and n_p renormalised on these points so
+        that each lobe's image integrates to E_p exactly (the model's own integral)."""
+        shapes = self.shape_tables([theta_i])
+        _, _, th, ph = self._image_grid(theta_i, (g.n_phi, g.n_theta), k)
+        cols = ph.ravel()                                             # (n_phi k,)
+        a_phi = np.abs(np.where(cols >= math.pi, cols - 2.0 * math.pi, cols))
+        edges = g.theta_edges
+        d_sin = np.diff(np.sin(edges))                                # row solid angle per unit phi
+        F64 = self.mod.Float64
+        n_mu = len(self.fiber.mu_a)
+        d_phi = 2.0 * math.pi / cols.size
+        out = {}
+        for p in FITTED_GEOMETRY:
+            cone = bin_profile(shapes[p][0][0], a_phi)
+            sd = np.sqrt(bin_profile(shapes[p][1][0], a_phi))
+            narrow = sd < NARROW_STD
+            Mbar = np.zeros((g.n_theta, cols.size))
+            if np.any(narrow):
+                z = (edges[:, None] - cone[None, narrow]) / sd[None, narrow]
+                Mbar[:, narrow] = np.diff(ndtr(z), axis=0) / d_sin[:, None]
+            if not np.all(narrow):
+                c, v = cone[~narrow], sd[~narrow] ** 2
+                T = np.repeat(th.ravel(), c.size)
+                m = longitudinal_scattering(F64(np.tile(v, th.size)), F64(np.tile(c, th.size)), F64(T))
+                Mbar[:, ~narrow] = np.asarray(m, dtype=np.float64).reshape(g.n_theta, k, c.size).mean(axis=1)
+            norm = (Mbar * d_sin[:, None]).sum(axis=0)
+            Mbar = np.where(norm > TINY_DENOMINATOR, Mbar / np.maximum(norm, TINY_DENOMINATOR), 0.0)
+            if p == 1:
+                n = [bin_profile(shapes["n1"][0], a_phi)] * n_mu
+            else:
+                r = bin_profile(shapes["ratio2"][0], a_phi)
+                n = [np.asarray(v, dtype=np.float64) * r for v in n_trt]
+            img = np.zeros((n_mu, g.n_theta, g.n_phi))
+            for c_ in range(n_mu):
+                z = float(n[c_].sum() * d_phi)
+                if z > TINY_DENOMINATOR and E[p, c_] > 0.0:
+                    col = (Mbar * (n[c_] * (E[p, c_] / z))[None, :]).reshape(g.n_theta, g.n_phi, k)
+                    img[c_] = col.mean(axis=2)
+            out[p] = img
+        return out
 
     def reflection_image(self, theta_i: float, resolution, supersample: int) -> np.ndarray:
         """Bin averages (n_theta, n_phi) of S_R on the image grid: ``supersample`` points per bin in phi
