@@ -149,13 +149,22 @@ def test_table_nodes_are_their_own_simulations_whenever_they_are_built():
     full = mod.SimulatedEnergies(fib, rays=3000).complete()
     done = ~np.isnan(lazy.loss[0])
     assert done.sum() == 2 and not np.isnan(full.loss).any()
-    for name in ("energy", "stderr", "profile_mean", "profile_std"):
+    for name in ("energy", "stderr", "profile_mean", "profile_std", "shape_power", "shape_mean", "shape_std"):
         a, b = getattr(lazy, name)[..., done], getattr(full, name)[..., done]
         assert np.array_equal(a, b, equal_nan=True), name
     assert np.array_equal(lazy.loss[:, done], full.loss[:, done])
     k = int(np.flatnonzero(done)[1])
     one = fl.simulate(fib, float(full.theta[k]), rays=3000, seed=mod.ENERGY_SEED + k, resolution=(2, mod.PROFILE_BINS))
     assert np.array_equal(full.energy[:, :, k], one["energy"].values)
+    # the shape tally of node k: its own simulation (one channel, seed SHAPE_SEED + k), folded in phi
+    shape_fib = fl.Fiber(eta=fib.eta, beta=fib.beta, alpha=fib.alpha, mu_a=[mod.shape_mu_a(fib)])
+    S = fl.simulate(shape_fib, float(full.theta[k]), rays=mod.SHAPE_RAYS, seed=mod.SHAPE_SEED + k,
+                    resolution=(mod.SHAPE_PHI, mod.SHAPE_THETA))["S"].values[:, 0]
+    dO = fl.grid.LatLong(mod.SHAPE_PHI, mod.SHAPE_THETA).solid_angle[:, None]
+    for s, li in enumerate(mod.FITTED_GEOMETRY):
+        col = (S[li] * dO).sum(axis=0)
+        folded = col[mod.SHAPE_BINS:] + col[:mod.SHAPE_BINS][::-1]
+        assert np.allclose(full.shape_power[s, :, k], folded / folded.sum(), rtol=1e-12, atol=0.0)
 
 
 @pytest.mark.slow

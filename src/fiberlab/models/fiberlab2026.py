@@ -1,5 +1,5 @@
-"""fiberlab2026: the rough cylinder's own R lobe; the paper's non-separable shapes carrying the
-simulator's lobe energies for the others.
+"""fiberlab2026: the rough cylinder's own R lobe; TT and TRT shaped per azimuth by the simulator,
+the simulator's lobe energies for all but R.
 
     S_R(w_i, w_o) = 1/2 int D F G1(i) G1(o) / (4 i.n_s) cos g dg      (derived, no fitted number)
     S_p(theta_i, theta_o, phi) = E_p(theta_i) M_p(theta_o | phi) n_p(phi | theta_i),   p = TT .. rest
@@ -17,16 +17,18 @@ simulator's lobe energies for the others.
   reflection at tilted exits, which sends TT and TRT power into higher orders and out as loss
   (docs/fiberlab2026.md, measured).
 * ``M_p(theta_o | phi)``: d'Eon's longitudinal function, a normalised density in theta_o (int M cos
-  theta_o dtheta_o = 1 at every phi). TRT (fitted): the M whose mean and std of theta_o are those of
-  the node simulations' TRT profile (:mod:`fiberlab.lobes.longitudinal_moments`). TT: nonsep's
-  non-separable geometry (paper §2.4, derived) up to |theta_i| = TT_FIT_RAMP[0], the fitted one from
-  TT_FIT_RAMP[1] on, cone and std blended linearly between. TRRT d'Eon 2011's; the rest lobe d'Eon's
-  order-4 lobe.
-* ``n_p(phi | theta_i)`` (derived shape): nonsep's azimuthal function N_p (TT, TRT, TRRT: d'Eon's
-  N_p from the material's AzimuthalTable, or the h-quadrature for an image) at theta_d,p = (mean
-  theta_o,p - theta_i) / 2, the lobe's mean exit angle from the node simulations
-  (:meth:`FiberLab2026.profile_theta_d`), divided by its integral over phi, so that int n_p dphi =
-  1; the rest lobe is uniform in phi.
+  theta_o dtheta_o = 1 at every phi). TT and TRT (fitted, non-separable): the M whose mean and std
+  of theta_o are those of the shape tally (a second node simulation imaged per azimuth bin,
+  :class:`SimulatedEnergies`) in the folded bin of |phi|, read linearly in (theta_i, |phi|)
+  (:mod:`fiberlab.lobes.longitudinal_moments`; :meth:`FiberLab2026.shape_tables`). TRRT d'Eon
+  2011's; the rest lobe d'Eon's order-4 lobe.
+* ``n_p(phi | theta_i)``: TT (fitted): the shape tally's azimuthal profile, its bins' powers read
+  linearly in |phi| (a density: int n dphi = 1). TRT: nonsep's N_TRT (d'Eon's N_p from the
+  material's AzimuthalTable, or the h-quadrature) at theta_d = (mean theta_o - theta_i) / 2 times
+  the shape tally's power over N_TRT's per azimuth bin (fitted), divided by the product's integral.
+  TRRT (derived shape): N_TRRT at its theta_d, divided by its integral over phi; the rest lobe is
+  uniform in phi. The lobes' mean exit angles come from the energy simulation's theta_o profiles
+  (:meth:`FiberLab2026.profile_theta_d`).
 
 Hence int S_p dw = E_p(theta_i) exactly (up to float32) for p = TT .. rest, R integrates to the
 derived energy (less the R_NODES rule's -0.3 .. -2.1 %), the white furnace is the simulator's total
@@ -62,7 +64,8 @@ from .nonseparable import V_MIN, NonSeparable
 
 __all__ = ["FiberLab2026", "SimulatedEnergies", "energy_nodes", "CORE_STEP", "CORE_EDGE", "GRAZING_STEPS", "CUTOFF_NODES", "RAYS_PER_NODE",
            "DENSE_NODES", "ENERGY_SEED", "SAMPLED_ORDERS", "THETA_MAX", "FITTED_GEOMETRY", "SHAPE_PHI", "SHAPE_THETA",
-           "SHAPE_BINS", "SHAPE_RAYS", "SHAPE_SEED", "SHAPE_MIN_POWER", "RATIO_MAX", "RATIO_SUB", "shape_mu_a", "R_NODES", "R_IMAGE_PER_BETA", "R_IMAGE_MAX_SUB",
+           "SHAPE_BINS", "SHAPE_RAYS", "SHAPE_SEED", "SHAPE_MIN_POWER", "NARROW_BINS", "RATIO_MAX", "RATIO_SUB",
+           "RATIO_SUPPORT", "bin_profile", "shape_mu_a", "R_NODES", "R_IMAGE_PER_BETA", "R_IMAGE_MAX_SUB",
            "simulated_energies"]
 
 #: node spacing of the energy table for |theta_i| < CORE_EDGE, and steps from there to THETA_MAX
@@ -95,12 +98,17 @@ SHAPE_PHI, SHAPE_THETA = 64, 180
 SHAPE_BINS = SHAPE_PHI // 2
 SHAPE_RAYS = 50_000
 SHAPE_SEED = ENERGY_SEED + 1000
+#: lobes narrower than NARROW_BINS shape-tally theta_o bins (std) take their mean and std from the
+#: energy simulation's finer profile (PROFILE_BINS), wholly below NARROW_BINS, partly up to twice that
+NARROW_BINS = 0.25
 #: a folded azimuth bin's theta_o moments count where it holds at least this fraction of its lobe's
 #: power (the others are interpolated from their neighbours in phi)
 SHAPE_MIN_POWER = 2e-3
 #: TRT's azimuthal correction: the tallied power of a bin over d'Eon's, capped at RATIO_MAX; its
-#: integral against N_TRT on SHAPE_PHI x RATIO_SUB columns
-RATIO_MAX, RATIO_SUB = 20.0, 8
+#: integral against N_TRT on SHAPE_PHI x RATIO_SUB columns (each N's exact column integral)
+RATIO_MAX, RATIO_SUB = 10.0, 8
+#: a bin's ratio counts where d'Eon's N_TRT holds at least this fraction of the tallied power there
+RATIO_SUPPORT = 0.1
 #: Gauss-Legendre nodes of the derived R lobe (:func:`~fiberlab.lobes.rough_reflection.rough_reflection`;
 #: node count against error measured in docs/fiberlab2026.md §2.5)
 R_NODES = 4
@@ -169,7 +177,11 @@ class SimulatedEnergies:
     """E_p(theta_i) per lobe and channel, measured by the simulator at :func:`energy_nodes`
     (RAYS_PER_NODE paths each, seed ENERGY_SEED + node index; the nodes of one request in one
     wavefront of :func:`fiberlab.simulator.simulate_incidences`, each bit-identical to its own
-    :func:`fiberlab.simulator.simulate`), linear in theta_i between nodes.
+    :func:`fiberlab.simulator.simulate`), linear in theta_i between nodes; and the shape tally of
+    TT and TRT: a second simulation of the same nodes (``shape_rays`` paths, seed SHAPE_SEED + node
+    index, one channel, :func:`shape_mu_a`) imaged at SHAPE_PHI x SHAPE_THETA bins, kept as each
+    lobe's power and theta_o moments per folded azimuth bin (``shape_power``, ``shape_mean``,
+    ``shape_std``; :meth:`shape_at`).
 
     Nodes are simulated on first use: :meth:`at` simulates the (at most two) nodes around each
     incidence it is asked for -- an image at one theta_i costs two small simulations -- and
@@ -515,6 +527,10 @@ class FiberLab2026(NonSeparable):
 
         * ``p`` in FITTED_GEOMETRY: (theta_cone, v) of the M whose mean and std of theta_o are the
           shape tally's in that bin (:func:`~fiberlab.lobes.longitudinal_moments.geometry_from_moments`);
+          for a lobe far narrower than the shape tally's theta_o bins (std of the energy simulation's
+          finer profile < 2 NARROW_BINS bins, fully below NARROW_BINS) the mean shifted and the std
+          taken toward that finer profile's (a bin-wide tally puts a narrow lobe's mean at its bin's
+          centre);
           where the lobe holds < PROFILE_MIN_ENERGY the cone -theta_i, width max(2 beta, 0.02);
         * ``"n1"``: TT's azimuthal density (per radian): the tallied power of the bin over its width
           (both halves); its piecewise-linear interpolant integrates to 1 over [-pi, pi] exactly
@@ -529,8 +545,16 @@ class FiberLab2026(NonSeparable):
         t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
         power, mean, std = self.energies_table.shape_at(t)
         out = {}
+        bin_width = math.pi / SHAPE_THETA
         for s_, p in enumerate(FITTED_GEOMETRY):
             m, sd = mean[s_].T, std[s_].T
+            # a lobe narrower than the shape tally's theta_o bins: its mean and std from the energy
+            # simulation's finer profile (PROFILE_BINS), the per-bin means shifted to that mean
+            fine_m, fine_sd = self.energies_table.profile_at(t, p)
+            narrow = np.clip(2.0 - np.nan_to_num(fine_sd, nan=1.0) / (NARROW_BINS * bin_width), 0.0, 1.0)[:, None]
+            shift = np.nan_to_num(fine_m - np.nansum(power[s_].T * m, axis=1))[:, None]
+            m = m + narrow * shift
+            sd = (1.0 - narrow) * sd + narrow * np.nan_to_num(fine_sd)[:, None]
             ok = np.isfinite(m) & np.isfinite(sd)
             cone = np.repeat(-t[:, None], SHAPE_BINS, axis=1)
             v = np.full_like(cone, max(2.0 * f.beta, 0.02) ** 2)
@@ -550,8 +574,14 @@ class FiberLab2026(NonSeparable):
         bins = shape.reshape(t.size, SHAPE_PHI, RATIO_SUB).sum(axis=2)
         dEon = bins[:, SHAPE_BINS:] + bins[:, :SHAPE_BINS][:, ::-1]
         pw = power[1].T
-        ratio = np.where(np.isfinite(pw), np.clip(np.nan_to_num(pw) / np.maximum(dEon, TINY_DENOMINATOR), 0.0, RATIO_MAX),
-                         1.0)
+        ratio = np.ones_like(dEon)
+        for row in np.flatnonzero(np.isfinite(pw).all(axis=1)):
+            # bins where d'Eon's N holds under RATIO_SUPPORT of the tallied power cannot carry it: their
+            # ratio is their neighbours' (a large ratio there would leak, through the interpolation,
+            # onto the caustic next to them)
+            ok = dEon[row] >= RATIO_SUPPORT * pw[row]
+            if np.any(ok):
+                ratio[row] = np.clip(_fill_bins(pw[row] / np.maximum(dEon[row], TINY_DENOMINATOR), ok), 0.0, RATIO_MAX)
         out["ratio2"] = ratio
         centres = -math.pi + (np.arange(n_cols) + 0.5) * (2.0 * math.pi / n_cols)
         r_cols = bin_profile(ratio, np.abs(centres))                                  # (T, n_cols)
@@ -683,15 +713,16 @@ class FiberLab2026(NonSeparable):
                                names=("TRRT", "rest"))
         S = self.image_from_values(vals, g, k, theta_i)["S"].values.copy()
         S[LOBES.index("R")] = self.reflection_image(theta_i, resolution, k)[None]
-        shaped = self.shaped_image(theta_i, g, k, prof[2], E)
+        shaped = self.shaped_image(theta_i, g, k, E)
         for p, name in ((1, "TT"), (2, "TRT")):
             S[LOBES.index(name)] = shaped[p]
         return self._image_dataset(S, g, theta_i)
 
-    def shaped_image(self, theta_i: float, g: LatLong, k: int, n_trt: list, E: np.ndarray) -> dict:
+    def shaped_image(self, theta_i: float, g: LatLong, k: int, E: np.ndarray) -> dict:
         """Bin averages {p: (channel, n_theta, n_phi)} of TT and TRT at one incidence: n_p on k
-        sub-columns per bin (TRT: d'Eon's ``n_trt`` per channel on those sub-columns, times the
-        ratio), the geometry of :meth:`shape_tables` at theta_i per sub-column, and M averaged over
+        sub-columns per bin (TRT: d'Eon's N_TRT averaged over each sub-column exactly, by the
+        h-quadrature's normal CDFs, times the ratio at its centre: point samples alias on the
+        narrow caustics of small beta), the geometry of :meth:`shape_tables` at theta_i per sub-column, and M averaged over
         each theta_o row: its integral over the row by the normal CDF where the lobe is narrow
         (std < NARROW_STD, where M cos theta_o is that normal to < 1 %: rows far wider than the
         lobe), k points uniform in sin theta_o otherwise; M and n_p renormalised on these points so
@@ -724,8 +755,12 @@ class FiberLab2026(NonSeparable):
             if p == 1:
                 n = [bin_profile(shapes["n1"][0], a_phi)] * n_mu
             else:
+                f = self.fiber
+                td = self.profile_theta_d(theta_i)[2]
+                n_trt = azimuthal_columns([(2, azimuthal_variance(2, f.beta), None)], td, cols.size, f.eta,
+                                          list(f.mu_a), self.n_nodes)[0]
                 r = bin_profile(shapes["ratio2"][0], a_phi)
-                n = [np.asarray(v, dtype=np.float64) * r for v in n_trt]
+                n = [n_trt[:, c_] * r for c_ in range(n_mu)]
             img = np.zeros((n_mu, g.n_theta, g.n_phi))
             for c_ in range(n_mu):
                 z = float(n[c_].sum() * d_phi)
