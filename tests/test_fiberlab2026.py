@@ -333,3 +333,105 @@ def test_eval_with_the_derived_r_is_finite_at_random_and_grazing_directions():
         assert np.all(np.isfinite(v)) and np.all(v >= 0.0)
     r = np.asarray(m.reflection(F(np.full(64, 0.5)), F(np.full(64, -0.5 + 2 * m.fiber.alpha)), F(np.linspace(-3, 3, 64))))
     assert np.all(r > 0.0)
+
+
+# -- TT and TRT shaped by the shape tally (docs/fiberlab2026.md §2.6) -----------------------------
+
+@pytest.mark.parametrize("beta,alpha_deg,theta_i", [(0.1, 2.0, 0.7), pytest.param(0.05, -2.0, 0.3, marks=pytest.mark.slow)])
+def test_tt_and_trt_images_are_the_simulators_to_the_noise_and_nonseps_are_not(beta, alpha_deg, theta_i):
+    """Relative L1 of the TT and TRT images against the mean of two independent simulations (5e5
+    paths each, seeds other than the table's, theta_i between its nodes) is at most 0.6 x the two
+    halves' own L1 + 0.06 (an exact model scores 0.5 x: the mean's noise; 0.06 for the per-bin
+    shapes' interpolation and the shape tally's own noise, the 12-trace median TT error).
+    Negative control: nonsep's TRT (the paper's cone, d'Eon's N_TRT) fails the same bound."""
+    fib = _fiber(beta, alpha_deg, (0.25,))
+    assert not np.any(np.isclose(energy_nodes(fib.alpha), theta_i, atol=1e-3))
+    res = (400, 100)
+    a = fl.simulate(fib, theta_i, rays=500_000, seed=41, resolution=res)["S"].values[:, 0]
+    b = fl.simulate(fib, theta_i, rays=500_000, seed=42, resolution=res)["S"].values[:, 0]
+    ref = 0.5 * (a + b)
+    w = fl.grid.LatLong(*res).solid_angle[:, None]
+    l1 = lambda x, y: float((np.abs(x - y) * w).sum() / (y * w).sum())        # noqa: E731
+    ours = fl.models.get("fiberlab2026", fib).image(theta_i, resolution=res, supersample=3)["S"].values[:, 0]
+    theirs = fl.models.get("nonsep", fib).image(theta_i, resolution=res, supersample=3)["S"].values[:, 0]
+    for li in (LOBES.index("TT"), LOBES.index("TRT")):
+        bound = 0.6 * l1(a[li], b[li]) + 0.06
+        assert l1(ours[li], ref[li]) <= bound, (LOBES[li], l1(ours[li], ref[li]), bound)
+    trt = LOBES.index("TRT")
+    assert l1(theirs[trt], ref[trt]) > 0.6 * l1(a[trt], b[trt]) + 0.06
+
+
+def test_shapes_are_symmetric_in_phi_and_n_tt_is_a_density():
+    """The fiber's cross-section is symmetric, so S(theta_i, theta_o, phi) = S(theta_i, theta_o,
+    -phi) for the shaped lobes (eval, bit for bit: they read |phi|); TT's azimuthal profile, the
+    piecewise-linear interpolant of the tallied bin powers, integrates to 1 over phi (exact up to
+    float32 and the 4096-point midpoint rule)."""
+    m = _model(0.1, 2.0)
+    F = m.Float
+    n = 4096
+    phi = -math.pi + (np.arange(n) + 0.5) * (2 * math.pi / n)
+    for theta_i in (-0.9, 0.3, 1.25):
+        ti = F(np.full(n, theta_i))
+        n_tt, ratio = m.shape_lookup(ti, F(phi), ("n1", "ratio2"))
+        assert abs(float(np.asarray(n_tt, dtype=np.float64).sum()) * (2 * math.pi / n) - 1.0) < 1e-4
+        assert np.all(np.asarray(ratio) >= 0.0)
+        to = F(np.linspace(-1.2, 1.2, n))
+        pos = m.lobes_2026(ti, to, F(phi))
+        neg = m.lobes_2026(ti, to, F(-phi))
+        for name in ("TT", "TRT"):
+            assert np.array_equal(np.asarray(pos[name][0]), np.asarray(neg[name][0])), (name, theta_i)
+
+
+# -- the Mitsuba plugin (fiberlab_fiberlab2026) ------------------------------------------------------
+
+_PLUGIN_MATERIAL = {"beta": 0.3, "alpha": 2.0, "sigma_a": {"type": "rgb", "value": [0.2, 0.5, 1.0]}}
+
+
+@pytest.fixture(scope="module")
+def mi():
+    pytest.importorskip("mitsuba")
+    import fiberlab.mitsuba as flm
+    import mitsuba
+
+    mitsuba.set_variant("llvm_ad_rgb")
+    flm.register()
+    return mitsuba
+
+
+def test_mitsuba_plugin_eval_and_pdf_are_the_library_model(mi):
+    """The plugin's eval and pdf (TT and TRT shaped by the shape tables, drawn azimuth first) are the
+    library model's at the same directions after the frame change (Mitsuba tangent = local y),
+    channels in RGB order, finite and non-negative."""
+    import drjit as dr
+
+    bsdf = mi.load_dict({"type": "fiberlab_fiberlab2026", **_PLUGIN_MATERIAL})
+    rng = np.random.default_rng(1)
+    w = rng.normal(size=(2, 3, 2000))
+    wi, wo = (x / np.linalg.norm(x, axis=0) for x in w.astype(np.float32))
+    si = dr.zeros(mi.SurfaceInteraction3f, wi.shape[1])
+    si.wi = mi.Vector3f(wi)
+    ctx = mi.BSDFContext()
+    value = np.asarray(bsdf.eval(ctx, si, mi.Vector3f(wo)))
+    pdf = np.asarray(bsdf.pdf(ctx, si, mi.Vector3f(wo)))
+    model = fl.models.get("fiberlab2026", fl.Fiber(eta=1.55, beta=0.3, alpha=fl.deg(2.0), mu_a=[0.2, 0.5, 1.0]))
+    F = model.Float
+    fw = lambda v: (F(v[1]), F(v[0]), F(v[2]))            # noqa: E731  Mitsuba (x, y, z) -> fiberlab (y, x, z)
+    ref = np.array([np.asarray(c) for c in model.eval(fw(wi), fw(wo))])
+    np.testing.assert_allclose(value, ref, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(pdf, np.asarray(model.pdf(fw(wi), fw(wo))), rtol=1e-5, atol=1e-7)
+    assert np.all(np.isfinite(value)) and np.all(value >= 0) and np.all(pdf >= 0)
+    assert value[0].sum() > value[1].sum() > value[2].sum()
+
+
+@pytest.mark.slow
+def test_mitsuba_plugin_sampler_passes_chi2_through_mitsubas_adapter(mi):
+    """Mitsuba's chi-square through its BSDFAdapter (64 x 128 cells, 16 x 16 points per cell, 1e6
+    samples): the plugin draws the density its pdf reports."""
+    import mitsuba.chi2 as mchi2
+
+    wi = np.array((0.3, 0.5, 0.812)) / np.linalg.norm((0.3, 0.5, 0.812))
+    sample, pdf = mchi2.BSDFAdapter("fiberlab_fiberlab2026", {"type": "fiberlab_fiberlab2026", **_PLUGIN_MATERIAL},
+                                    wi=mi.ScalarVector3f(*wi))
+    test = mchi2.ChiSquareTest(domain=mchi2.SphericalDomain(), sample_func=sample, pdf_func=pdf,
+                               sample_dim=3, sample_count=1_000_000, res=64, ires=16, seed=3)
+    assert test.run(), test.messages
