@@ -2,7 +2,7 @@
 of ``fiberlab.tools.bench``'s GRID_SAMPLE (all 14 mu_a), scored by the suite's own metrics
 (``fiberlab.analysis.metrics.model_metrics``), medians over the cases the suite's report counts (the
 simulated lobe holds >= 1e-3). Nothing is written into the store; ``--out`` keeps this run's numbers
-and, beside them, the store's own metrics of every model where it has them (npz: new, stored,
+and, beside them, the store's own metrics of every model where it has them (npz: checkout, stored,
 noise, energy).
 
     .venv/bin/python scripts/fiberlab2026_suite_sample.py /work/grid/paper.zarr --out fl2026_suite.npz
@@ -35,14 +35,14 @@ def main():
     near = lambda axis, x: min(range(len(axis)), key=lambda i: abs(axis[i] - x))  # noqa: E731
     rel = MEASURES.index("rel_l1")
     models = list(ds.model.values)
-    new, stored, noise, energy = [], [], [], []
+    checkout, stored, noise, energy = [], [], [], []
     t0 = time.perf_counter()
     for eta, beta, alpha_deg, theta_i, _ in GRID_SAMPLE:
         index = (near(axes["eta"], eta), near(axes["beta"], beta), near(axes["alpha"], math.radians(alpha_deg)),
                  near(axes["theta_i"], theta_i))
         sim = st.task_simulation(args.store, index)
         m = model_metrics(sim, models=["fiberlab2026"], max_supersample=args.max_supersample)
-        new.append(m.sel(model="fiberlab2026").transpose("measure", "mu_a", "lobe_total").values[rel])
+        checkout.append(m.sel(model="fiberlab2026").transpose("measure", "mu_a", "lobe_total").values[rel])
         cell = ds.isel(eta=index[0], beta=index[1], alpha=index[2], theta_i=index[3])
         stored.append(cell["metrics"].transpose("model", "measure", "mu_a", "lobe_total").values[:, rel])
         noise.append(cell["noise"].transpose("measure", "mu_a", "lobe_total").values[rel])
@@ -50,8 +50,8 @@ def main():
         energy.append(np.concatenate([e, e.sum(axis=1, keepdims=True)], axis=1))
         print(f"{sim.attrs.get('eta', eta):.3f} {beta:g} {alpha_deg:+g} {theta_i:g}: done "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
-    new, stored, noise, energy = map(np.array, (new, stored, noise, energy))
-    np.savez(args.out, new=new, stored=stored, noise=noise, energy=energy, models=np.array(models))
+    checkout, stored, noise, energy = map(np.array, (checkout, stored, noise, energy))
+    np.savez(args.out, checkout=checkout, stored=stored, noise=noise, energy=energy, models=np.array(models))
     L = list(LOBES_TOTAL)
     held = energy >= 1e-3
     print(f"{len(GRID_SAMPLE)} traces x 14 mu_a; relative L1 median (mean) where the simulated lobe holds >= 1e-3 "
@@ -62,7 +62,7 @@ def main():
     cells = []
     for l in LOBES:
         li = L.index(l)
-        x = new[..., li][held[..., li] & np.isfinite(new[..., li])]
+        x = checkout[..., li][held[..., li] & np.isfinite(checkout[..., li])]
         cells.append(f"{np.median(x):.3f} ({np.mean(x):.3f}), {x.size} cases" if x.size else "-")
     print("| fiberlab2026 (this checkout) | " + " | ".join(cells) + " |")
     print(f"seconds: {time.perf_counter() - t0:.0f}")

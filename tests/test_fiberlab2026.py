@@ -337,7 +337,7 @@ def test_eval_with_the_derived_r_is_finite_at_random_and_grazing_directions():
 
 # -- TT and TRT shaped by the shape tally (docs/fiberlab2026.md §2.6) -----------------------------
 
-@pytest.mark.parametrize("beta,alpha_deg,theta_i", [(0.1, 2.0, 0.7), pytest.param(0.05, -2.0, 0.3, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("beta,alpha_deg,theta_i", [(0.1, 2.0, 0.7), pytest.param(0.05, -2.0, 0.35, marks=pytest.mark.slow)])
 def test_tt_and_trt_images_are_the_simulators_to_the_noise_and_nonseps_are_not(beta, alpha_deg, theta_i):
     """Relative L1 of the TT and TRT images against the mean of two independent simulations (5e5
     paths each, seeds other than the table's, theta_i between its nodes) is at most 0.6 x the two

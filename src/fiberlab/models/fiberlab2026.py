@@ -348,6 +348,7 @@ class FiberLab2026(NonSeparable):
         self._weight_arrays = {}
         self._shape_dense = None
         self._shape_arrays = {}
+        self._node_geom = None
         self.r_nodes = R_NODES
 
     @property
@@ -526,12 +527,9 @@ class FiberLab2026(NonSeparable):
         between the centres (constant beyond the outer ones) by the kernels:
 
         * ``p`` in FITTED_GEOMETRY: (theta_cone, v) of the M whose mean and std of theta_o are the
-          shape tally's in that bin (:func:`~fiberlab.lobes.longitudinal_moments.geometry_from_moments`);
-          for a lobe far narrower than the shape tally's theta_o bins (std of the energy simulation's
-          finer profile < 2 NARROW_BINS bins, fully below NARROW_BINS) the mean shifted and the std
-          taken toward that finer profile's (a bin-wide tally puts a narrow lobe's mean at its bin's
-          centre);
-          where the lobe holds < PROFILE_MIN_ENERGY the cone -theta_i, width max(2 beta, 0.02);
+          shape tally's in that bin, inverted at the energy nodes and read linearly between them
+          (:meth:`node_geometry`, also for lobes far narrower than the tally's bins); where the lobe
+          holds < PROFILE_MIN_ENERGY the cone -theta_i, width max(2 beta, 0.02);
         * ``"n1"``: TT's azimuthal density (per radian): the tallied power of the bin over its width
           (both halves); its piecewise-linear interpolant integrates to 1 over [-pi, pi] exactly
           (the trapezoids between the centres and the two constant ends sum to the bins' powers);
@@ -543,24 +541,18 @@ class FiberLab2026(NonSeparable):
         """
         f = self.fiber
         t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
-        power, mean, std = self.energies_table.shape_at(t)
+        power, _, _ = self.energies_table.shape_at(t)
+        tab = self.energies_table
+        j = np.clip(np.searchsorted(tab.theta, t), 1, tab.theta.size - 1)
+        fr = np.clip((t - tab.theta[j - 1]) / (tab.theta[j] - tab.theta[j - 1]), 0.0, 1.0)
+        node_cone, node_sd = self.node_geometry(np.concatenate([j - 1, j]))
         out = {}
-        bin_width = math.pi / SHAPE_THETA
         for s_, p in enumerate(FITTED_GEOMETRY):
-            m, sd = mean[s_].T, std[s_].T
-            # a lobe narrower than the shape tally's theta_o bins: its mean and std from the energy
-            # simulation's finer profile (PROFILE_BINS), the per-bin means shifted to that mean
-            fine_m, fine_sd = self.energies_table.profile_at(t, p)
-            narrow = np.clip(2.0 - np.nan_to_num(fine_sd, nan=1.0) / (NARROW_BINS * bin_width), 0.0, 1.0)[:, None]
-            shift = np.nan_to_num(fine_m - np.nansum(power[s_].T * m, axis=1))[:, None]
-            m = m + narrow * shift
-            sd = (1.0 - narrow) * sd + narrow * np.nan_to_num(fine_sd)[:, None]
-            ok = np.isfinite(m) & np.isfinite(sd)
-            cone = np.repeat(-t[:, None], SHAPE_BINS, axis=1)
-            v = np.full_like(cone, max(2.0 * f.beta, 0.02) ** 2)
-            if np.any(ok):
-                cone[ok], v[ok] = geometry_from_moments(m[ok], sd[ok])
-            out[p] = (cone, np.maximum(v, V_MIN))
+            cone, sd = (_lerp_nodes(a[s_], j, fr).T for a in (node_cone, node_sd))
+            ok = np.isfinite(cone) & np.isfinite(sd)
+            cone = np.where(ok, cone, -t[:, None])
+            sd = np.where(ok, sd, max(2.0 * f.beta, 0.02))
+            out[p] = (cone, np.maximum(sd * sd, V_MIN))
         width = math.pi / SHAPE_BINS
         pw = power[0].T
         out["n1"] = np.where(np.isfinite(pw), np.nan_to_num(pw) / (2.0 * width), 0.5 / math.pi)
@@ -587,6 +579,45 @@ class FiberLab2026(NonSeparable):
         r_cols = bin_profile(ratio, np.abs(centres))                                  # (T, n_cols)
         out["Z2"] = np.einsum("tkc,tk->ct", cols, r_cols)
         return out
+
+    def node_geometry(self, nodes) -> tuple[np.ndarray, np.ndarray]:
+        """(theta_cone, sqrt v) of TT and TRT per folded azimuth bin at the energy nodes, arrays
+        (len(FITTED_GEOMETRY), SHAPE_BINS, node) holding the nodes ``nodes`` (NaN elsewhere and where
+        the lobe holds < PROFILE_MIN_ENERGY): the M whose theta_o moments are the shape tally's
+        (:func:`~fiberlab.lobes.longitudinal_moments.geometry_from_moments`, a nearest match on a
+        grid of cones and widths: inverted at the nodes and read linearly between them, so that
+        every reader -- the image at one theta_i, the kernels' dense table -- interpolates the same
+        node values). A lobe far narrower than the tally's theta_o bins (std of the energy
+        simulation's finer profile below NARROW_BINS bins, partly up to twice that) takes that
+        profile's mean (the per-bin means shifted to it) and std: a bin-wide tally puts a narrow
+        lobe's mean at its bin's centre."""
+        tab = self.energies_table
+        n_fit = len(FITTED_GEOMETRY)
+        if self._node_geom is None:
+            self._node_geom = (np.full((n_fit, SHAPE_BINS, tab.theta.size), np.nan),
+                               np.full((n_fit, SHAPE_BINS, tab.theta.size), np.nan),
+                               np.zeros(tab.theta.size, dtype=bool))
+        cone_all, sd_all, done = self._node_geom
+        todo = np.array(sorted(set(int(k) for k in np.atleast_1d(nodes)) - set(np.flatnonzero(done).tolist())),
+                        dtype=np.int64)
+        if todo.size:
+            tab.ensure(todo)
+            bin_width = math.pi / SHAPE_THETA
+            for s_, p in enumerate(FITTED_GEOMETRY):
+                pw, m, sd = (a[s_][:, todo] for a in (tab.shape_power, tab.shape_mean, tab.shape_std))
+                fine_m, fine_sd = tab.profile_mean[p, todo], tab.profile_std[p, todo]
+                narrow = np.clip(2.0 - np.nan_to_num(fine_sd, nan=1.0) / (NARROW_BINS * bin_width), 0.0, 1.0)
+                shift = np.nan_to_num(fine_m - np.nansum(pw * m, axis=0))
+                m = m + narrow * shift
+                sd = (1.0 - narrow) * sd + narrow * np.nan_to_num(fine_sd)
+                ok = np.isfinite(m) & np.isfinite(sd)
+                cone, v = np.full(m.shape, np.nan), np.full(m.shape, np.nan)
+                if np.any(ok):
+                    cone[ok], v[ok] = geometry_from_moments(m[ok], sd[ok])
+                cone_all[s_][:, todo] = cone
+                sd_all[s_][:, todo] = np.sqrt(v)
+            done[todo] = True
+        return cone_all, sd_all
 
     @property
     def dense_shapes(self) -> dict:
@@ -722,11 +753,13 @@ class FiberLab2026(NonSeparable):
         """Bin averages {p: (channel, n_theta, n_phi)} of TT and TRT at one incidence: n_p on k
         sub-columns per bin (TRT: d'Eon's N_TRT averaged over each sub-column exactly, by the
         h-quadrature's normal CDFs, times the ratio at its centre: point samples alias on the
-        narrow caustics of small beta), the geometry of :meth:`shape_tables` at theta_i per sub-column, and M averaged over
-        each theta_o row: its integral over the row by the normal CDF where the lobe is narrow
-        (std < NARROW_STD, where M cos theta_o is that normal to < 1 %: rows far wider than the
-        lobe), k points uniform in sin theta_o otherwise; M and n_p renormalised on these points so
-        that each lobe's image integrates to E_p exactly (the model's own integral)."""
+        narrow caustics of small beta), the geometry of :meth:`shape_tables` at theta_i per
+        sub-column, and M averaged over each theta_o row: its integral over the row by the normal
+        CDF where the lobe is narrower than the rows' k sub-samples are apart (and than NARROW_STD,
+        below which M cos theta_o is that normal to < 1 %), k points uniform in sin theta_o
+        otherwise; M and n_p renormalised on these points so that each lobe's image integrates to
+        E_p exactly (the model's own integral). k = 1: the values at the bins' centres
+        (:meth:`FiberModel.image`), nothing averaged or renormalised (n_TRT's integral: Z2)."""
         shapes = self.shape_tables([theta_i])
         _, _, th, ph = self._image_grid(theta_i, (g.n_phi, g.n_theta), k)
         cols = ph.ravel()                                             # (n_phi k,)
@@ -736,11 +769,12 @@ class FiberLab2026(NonSeparable):
         F64 = self.mod.Float64
         n_mu = len(self.fiber.mu_a)
         d_phi = 2.0 * math.pi / cols.size
+        spacing = math.pi / (g.n_theta * k)                          # of the theta_o sub-samples
         out = {}
         for p in FITTED_GEOMETRY:
             cone = bin_profile(shapes[p][0][0], a_phi)
             sd = np.sqrt(bin_profile(shapes[p][1][0], a_phi))
-            narrow = sd < NARROW_STD
+            narrow = sd < min(NARROW_STD, spacing) if k > 1 else np.zeros(cols.size, dtype=bool)
             Mbar = np.zeros((g.n_theta, cols.size))
             if np.any(narrow):
                 z = (edges[:, None] - cone[None, narrow]) / sd[None, narrow]
@@ -750,20 +784,27 @@ class FiberLab2026(NonSeparable):
                 T = np.repeat(th.ravel(), c.size)
                 m = longitudinal_scattering(F64(np.tile(v, th.size)), F64(np.tile(c, th.size)), F64(T))
                 Mbar[:, ~narrow] = np.asarray(m, dtype=np.float64).reshape(g.n_theta, k, c.size).mean(axis=1)
-            norm = (Mbar * d_sin[:, None]).sum(axis=0)
-            Mbar = np.where(norm > TINY_DENOMINATOR, Mbar / np.maximum(norm, TINY_DENOMINATOR), 0.0)
+            if k > 1:
+                norm = (Mbar * d_sin[:, None]).sum(axis=0)
+                Mbar = np.where(norm > TINY_DENOMINATOR, Mbar / np.maximum(norm, TINY_DENOMINATOR), 0.0)
             if p == 1:
                 n = [bin_profile(shapes["n1"][0], a_phi)] * n_mu
+                Z = np.ones(n_mu)
             else:
                 f = self.fiber
                 td = self.profile_theta_d(theta_i)[2]
-                n_trt = azimuthal_columns([(2, azimuthal_variance(2, f.beta), None)], td, cols.size, f.eta,
-                                          list(f.mu_a), self.n_nodes)[0]
+                if k > 1:
+                    n_trt = azimuthal_columns([(2, azimuthal_variance(2, f.beta), None)], td, cols.size, f.eta,
+                                              list(f.mu_a), self.n_nodes)[0]
+                    n_trt = [n_trt[:, c_] for c_ in range(n_mu)]
+                else:
+                    n_trt = self.profiles_by_quadrature(theta_i, cols)[0][2]
                 r = bin_profile(shapes["ratio2"][0], a_phi)
-                n = [n_trt[:, c_] * r for c_ in range(n_mu)]
+                n = [n_trt[c_] * r for c_ in range(n_mu)]
+                Z = shapes["Z2"][:, 0]
             img = np.zeros((n_mu, g.n_theta, g.n_phi))
             for c_ in range(n_mu):
-                z = float(n[c_].sum() * d_phi)
+                z = float(n[c_].sum() * d_phi) if k > 1 else float(Z[c_])
                 if z > TINY_DENOMINATOR and E[p, c_] > 0.0:
                     col = (Mbar * (n[c_] * (E[p, c_] / z))[None, :]).reshape(g.n_theta, g.n_phi, k)
                     img[c_] = col.mean(axis=2)
