@@ -535,7 +535,8 @@ class FiberLab2026(NonSeparable):
           (the trapezoids between the centres and the two constant ends sum to the bins' powers);
           uniform where the lobe holds < PROFILE_MIN_ENERGY;
         * ``"ratio2"``: TRT's correction, the tallied power of the bin over that of d'Eon's N_TRT at
-          theta_d,TRT (channels averaged, each normalised; at most RATIO_MAX; 1 without the lobe);
+          theta_d,TRT (channels averaged, each normalised; at most RATIO_MAX; bins where N_TRT
+          holds < RATIO_SUPPORT of the tallied power take their neighbours'; 1 without the lobe);
         * ``"Z2"`` (channel, len(theta_i)): int N_TRT ratio dphi per channel (SHAPE_PHI x RATIO_SUB
           columns, each N's exact column integral by the h-quadrature times the ratio at its centre).
         """
