@@ -366,6 +366,8 @@ GRID_SAMPLE = (
 )
 #: traces of the paper grid per (eta, beta) material: alpha x theta_i
 GRID_TRACES_PER_MATERIAL = 5 * 11
+#: fibers of the paper grid per (eta, beta): the alpha values (each compiles its own kernels)
+GRID_FIBERS_PER_MATERIAL = 5
 
 
 #: suite models not timed on the point-sampled reference path (huang2022's point image takes 40 s
@@ -383,8 +385,13 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     ray count, so each trace is scored on a 2e5-ray simulation; its simulation cost is measured at
     ``rays`` (at most 2e6) and scaled to :data:`PAPER_RAYS`. The per-material azimuthal table is built first and timed
     apart (each worker builds it once per material and reuses it for that material's 55 traces).
-    Extrapolation: per (eta, beta) the sampled trace's time x 55 traces, plus one table build per
-    material and worker, divided by the workers (the cores)."""
+    A fiber's first trace also compiles that fiber's kernels and fills its per-fiber state
+    (fiberlab2026's energy nodes, ...): timed as the warm-up call's CPU time less the same call
+    repeated ("first"). Extrapolation: per (eta, beta) the sampled trace's time x 55 traces, plus per
+    worker one table build per material and one first-trace cost per fiber (the suite's workers take
+    the tasks in grid order, so every worker meets every fiber), divided by the workers (the
+    cores). Costs once per process (kernels every fiber shares, material-independent tables) are
+    paid in a warm-up before the sample and left out."""
     import drjit as dr
 
     from ..analysis.metrics import MODELS, model_metrics, supersample_for
@@ -400,8 +407,10 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     threads = dr.thread_count()
     dr.set_thread_count(1)
     sim_rays = min(int(rays), 2_000_000)
-    t_bins, t_points, t_ref_bins, t_table, t_sim, per_model = {}, {}, {}, {}, {}, {}
+    t_bins, t_points, t_ref_bins, t_table, t_sim, t_first, per_model = {}, {}, {}, {}, {}, {}, {}
     try:
+        # once per process: a fiber outside the sample
+        model_metrics(simulate(Fiber(eta=1.5, beta=0.05, alpha=deg(1.0)), 0.6, rays=20_000, seed=4, mu_a=PAPER_MU_A))
         for eta, beta, alpha, theta_i, ref in GRID_SAMPLE:
             fib = Fiber(eta=eta, beta=beta, alpha=deg(alpha))
             key = (eta, beta, alpha, theta_i)
@@ -415,7 +424,8 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
             # has done for the material's earlier traces (on the same grid: some kernels hold its sizes)
             k = supersample_for(fib, sim.sizes["theta_o"])
             warm = simulate(fib, 0.5 * theta_i + 0.3, rays=20_000, seed=2, mu_a=PAPER_MU_A)
-            model_metrics(warm, supersample=k)
+            first = _best_of_with_cpu(lambda: model_metrics(warm, supersample=k), 1)[1]
+            t_first[key] = max(0.0, first - _best_of_with_cpu(lambda: model_metrics(warm, supersample=k), 1)[1])
             if ref:
                 model_metrics(warm, point_models, supersample=k, images="points")
             seconds = {}
@@ -424,7 +434,7 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
             for name, sec in seconds.items():
                 per_model[name] = per_model.get(name, 0.0) + sec
             text = (f"grid  η={eta:.4g} β={beta:<6g} α={alpha:+g}° θi={theta_i:<4g} k={k}: simulation {t_sim[key]:5.2f} s, "
-                    f"metrics {cpu:6.2f} s ({wall:.1f} s wall; table {t_table[(eta, beta)]:4.1f} s)")
+                    f"metrics {cpu:6.2f} s ({wall:.1f} s wall; table {t_table[(eta, beta)]:4.1f} s, first {t_first[key]:4.1f} s)")
             if ref:
                 t_ref_bins[key] = _best_of_with_cpu(lambda: model_metrics(sim, point_models), 1)[1]
                 t_points[key] = _best_of_with_cpu(lambda: model_metrics(sim, point_models, images="points"), 1)[1]
@@ -441,14 +451,16 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     _print(out, "grid  where the models' image time goes (wall, summed over the sample): "
                 + ", ".join(f"{m} {100 * s / total:.0f} %" for m, s in sorted(per_model.items(), key=lambda x: -x[1])))
     tables = sum(t_table.values())
-    metrics_s = (GRID_TRACES_PER_MATERIAL * sum(t_bins.values()) + workers * tables) / workers
+    firsts = GRID_FIBERS_PER_MATERIAL * sum(t_first.values())
+    metrics_s = (GRID_TRACES_PER_MATERIAL * sum(t_bins.values()) + workers * (tables + firsts)) / workers
     sims_s = GRID_TRACES_PER_MATERIAL * sum(t_sim.values()) / workers
     load = os.getloadavg()
     _print(out, f"grid  paper grid estimate ({PAPER_GRID_TRACES} traces, 14 μa, {PAPER_RAYS:.0e} rays, automatic k, "
                 f"{workers} workers, load {load[0]:.1f}): simulations {sims_s / 60:.1f} min + metrics "
-                f"{metrics_s / 60:.1f} min = {(sims_s + metrics_s) / 60:.1f} min   (goal 60 min: ratio "
+                f"{metrics_s / 60:.1f} min (of which tables {tables / 60:.1f} and first traces {firsts / 60:.1f}) = "
+                f"{(sims_s + metrics_s) / 60:.1f} min   (goal 60 min: ratio "
                 f"{60 * 60 / (sims_s + metrics_s):.2f})")
-    return {"metrics_seconds": t_bins, "points_seconds": t_points, "table_seconds": t_table,
+    return {"metrics_seconds": t_bins, "points_seconds": t_points, "table_seconds": t_table, "first_seconds": t_first,
             "simulation_seconds": t_sim, "model_seconds": per_model, "grid_metrics_minutes": metrics_s / 60,
             "grid_simulation_minutes": sims_s / 60, "ratio": ratio, "workers": workers}
 
