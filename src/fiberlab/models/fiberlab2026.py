@@ -239,15 +239,22 @@ class SimulatedEnergies:
                 self._profile_moments(k, S[j])
                 self.stderr[:, :, k] = stderr[j]
                 self.loss[:, k] = loss[j]
-            f = self.fiber
-            shape_fiber = Fiber(eta=f.eta, beta=f.beta, alpha=f.alpha, mu_a=[self.shape_mu_a], microfacets=f.microfacets)
-            ds = simulate_incidences(shape_fiber, [float(self.theta[k]) for k in todo], rays=self.shape_rays,
-                                     seeds=[SHAPE_SEED + self.seed - ENERGY_SEED + k for k in todo],
+            ds = simulate_incidences(self.shape_fiber(), [float(self.theta[k]) for k in todo], rays=self.shape_rays,
+                                     seeds=[self.shape_seed(k) for k in todo],
                                      resolution=(SHAPE_PHI, SHAPE_THETA), backend=self.backend)
             S = ds["S"].values[:, :, 0]                              # (node, lobe, theta, phi)
             for j, k in enumerate(todo):
                 self._shape_moments(k, S[j])
             self.seconds += time.perf_counter() - t0
+
+    def shape_fiber(self) -> Fiber:
+        """The fiber of the shape tally: this one with the single channel :func:`shape_mu_a`."""
+        f = self.fiber
+        return Fiber(eta=f.eta, beta=f.beta, alpha=f.alpha, mu_a=[self.shape_mu_a], microfacets=f.microfacets)
+
+    def shape_seed(self, k: int) -> int:
+        """The seed of node k's shape tally (SHAPE_SEED + k for the default energy seed)."""
+        return SHAPE_SEED + self.seed - ENERGY_SEED + int(k)
 
     def _shape_moments(self, k: int, S: np.ndarray) -> None:
         """shape_power / shape_mean / shape_std of node k from its (lobe, theta_o, phi) shape image."""

@@ -472,17 +472,18 @@ TABLE_MATERIALS = (dict(beta=0.3, alpha_deg=2.0, mu_a=(0.5447, 0.9061, 1.781)),
 
 
 def bench_table(rays: int, out, repeats: int = 3) -> dict:
-    """fiberlab2026's complete energy table (SimulatedEnergies: every node in one wavefront of
-    simulate_incidences) vs the same nodes simulated one fl.simulate call each, timed in the same run.
+    """fiberlab2026's complete energy table (SimulatedEnergies: every node's energy simulation and
+    shape tally, each in one wavefront of simulate_incidences) vs the same simulations one
+    fl.simulate call per node and tally, timed in the same run.
 
-    Both build bit-identical tables (checked here). The per-node loop runs once (tens of seconds at
+    Both build bit-identical energies (checked here). The per-node loop runs once (tens of seconds at
     small beta), the wavefront best of ``repeats``; kernels are compiled by a warm-up first."""
     import resource
 
     import numpy as np
 
     from ..fiber import Fiber, deg
-    from ..models.fiberlab2026 import PROFILE_BINS, RAYS_PER_NODE, SimulatedEnergies
+    from ..models.fiberlab2026 import PROFILE_BINS, RAYS_PER_NODE, SHAPE_PHI, SHAPE_THETA, SimulatedEnergies
     from ..simulator import simulate
 
     def cpu() -> float:
@@ -507,13 +508,17 @@ def bench_table(rays: int, out, repeats: int = 3) -> dict:
         simulate(fib, 0.3, rays=1000, seed=0, resolution=(2, PROFILE_BINS))       # compile
         t0, c0 = time.perf_counter(), cpu()
         same = True
+        shape_fib = table.shape_fiber()
         for k in range(nodes):
             ds = simulate(fib, float(table.theta[k]), rays=RAYS_PER_NODE, seed=table.seed + k,
                           resolution=(2, PROFILE_BINS))
             same &= bool(np.array_equal(ds["energy"].values, table.energy[:, :, k]))
+            simulate(shape_fib, float(table.theta[k]), rays=table.shape_rays, seed=table.shape_seed(k),
+                     resolution=(SHAPE_PHI, SHAPE_THETA))                 # the node's shape tally
         t_loop, c_loop = time.perf_counter() - t0, cpu() - c0
         label = f"β={m['beta']:g}, α={m['alpha_deg']:+g}°, {len(m['mu_a'])} μa"
-        _print(out, f"table  fiberlab2026 energy table ({label}: {nodes} nodes x {RAYS_PER_NODE} paths, one wavefront): "
+        _print(out, f"table  fiberlab2026 energy table ({label}: {nodes} nodes x {RAYS_PER_NODE} paths + shape tally x {table.shape_rays}, "
+                    f"one wavefront each): "
                     f"{t_wave:.2f} s ({c_wave:.2f} s CPU; warm-up with compilation {t_compile:.2f} s)   "
                     f"per-node fl.simulate loop: {t_loop:.2f} s ({c_loop:.2f} s CPU), identical: {'yes' if same else 'NO'}   "
                     f"ratio {t_loop / t_wave:.2f}")
