@@ -386,11 +386,13 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     ``rays`` (at most 2e6) and scaled to :data:`PAPER_RAYS`. The per-material azimuthal table is built first and timed
     apart (each worker builds it once per material and reuses it for that material's 55 traces).
     A fiber's first trace also compiles that fiber's kernels and fills its per-fiber state
-    (fiberlab2026's energy nodes, ...): timed as the warm-up call's CPU time less the same call
-    repeated ("first"). Extrapolation: per (eta, beta) the sampled trace's time x 55 traces, plus per
-    worker one table build per material and one first-trace cost per fiber (the suite's workers take
-    the tasks in grid order, so every worker meets every fiber), divided by the workers (the
-    cores). Costs once per process (kernels every fiber shares, material-independent tables) are
+    (fiberlab2026's energy nodes, ...), and the material's first fiber the material's state (the
+    table's device copy, ...): timed as the warm-up call's CPU time less the same call repeated, for
+    the sampled fiber ("first": the material's first fiber) and then for a second fiber of the same
+    material, another alpha ("fiber"). Extrapolation: per (eta, beta) the sampled trace's time x 55
+    traces, plus per worker one table build, one "first" and four "fiber" costs per material (the
+    suite's workers take the tasks in grid order, so every worker meets every fiber), divided by
+    the workers (the cores). Costs once per process (kernels every fiber shares, material-independent tables) are
     paid in a warm-up before the sample and left out."""
     import drjit as dr
 
@@ -407,7 +409,7 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     threads = dr.thread_count()
     dr.set_thread_count(1)
     sim_rays = min(int(rays), 2_000_000)
-    t_bins, t_points, t_ref_bins, t_table, t_sim, t_first, per_model = {}, {}, {}, {}, {}, {}, {}
+    t_bins, t_points, t_ref_bins, t_table, t_sim, t_first, t_fiber, per_model = {}, {}, {}, {}, {}, {}, {}, {}
     try:
         # once per process: a fiber outside the sample
         model_metrics(simulate(Fiber(eta=1.5, beta=0.05, alpha=deg(1.0)), 0.6, rays=20_000, seed=4, mu_a=PAPER_MU_A))
@@ -424,8 +426,10 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
             # has done for the material's earlier traces (on the same grid: some kernels hold its sizes)
             k = supersample_for(fib, sim.sizes["theta_o"])
             warm = simulate(fib, 0.5 * theta_i + 0.3, rays=20_000, seed=2, mu_a=PAPER_MU_A)
-            first = _best_of_with_cpu(lambda: model_metrics(warm, supersample=k), 1)[1]
-            t_first[key] = max(0.0, first - _best_of_with_cpu(lambda: model_metrics(warm, supersample=k), 1)[1])
+            t_first[key] = _first_call_cost(lambda: model_metrics(warm, supersample=k))
+            other = simulate(Fiber(eta=eta, beta=beta, alpha=deg(-alpha if alpha else 2.0)), 0.5 * theta_i + 0.3,
+                             rays=20_000, seed=2, mu_a=PAPER_MU_A)
+            t_fiber[key] = _first_call_cost(lambda: model_metrics(other, supersample=k))
             if ref:
                 model_metrics(warm, point_models, supersample=k, images="points")
             seconds = {}
@@ -434,7 +438,7 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
             for name, sec in seconds.items():
                 per_model[name] = per_model.get(name, 0.0) + sec
             text = (f"grid  η={eta:.4g} β={beta:<6g} α={alpha:+g}° θi={theta_i:<4g} k={k}: simulation {t_sim[key]:5.2f} s, "
-                    f"metrics {cpu:6.2f} s ({wall:.1f} s wall; table {t_table[(eta, beta)]:4.1f} s, first {t_first[key]:4.1f} s)")
+                    f"metrics {cpu:6.2f} s ({wall:.1f} s wall; table {t_table[(eta, beta)]:4.1f} s, first {t_first[key]:4.1f} s, fiber {t_fiber[key]:4.1f} s)")
             if ref:
                 t_ref_bins[key] = _best_of_with_cpu(lambda: model_metrics(sim, point_models), 1)[1]
                 t_points[key] = _best_of_with_cpu(lambda: model_metrics(sim, point_models, images="points"), 1)[1]
@@ -451,7 +455,7 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     _print(out, "grid  where the models' image time goes (wall, summed over the sample): "
                 + ", ".join(f"{m} {100 * s / total:.0f} %" for m, s in sorted(per_model.items(), key=lambda x: -x[1])))
     tables = sum(t_table.values())
-    firsts = GRID_FIBERS_PER_MATERIAL * sum(t_first.values())
+    firsts = sum(t_first.values()) + (GRID_FIBERS_PER_MATERIAL - 1) * sum(t_fiber.values())
     metrics_s = (GRID_TRACES_PER_MATERIAL * sum(t_bins.values()) + workers * (tables + firsts)) / workers
     sims_s = GRID_TRACES_PER_MATERIAL * sum(t_sim.values()) / workers
     load = os.getloadavg()
@@ -461,8 +465,15 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
                 f"{(sims_s + metrics_s) / 60:.1f} min   (goal 60 min: ratio "
                 f"{60 * 60 / (sims_s + metrics_s):.2f})")
     return {"metrics_seconds": t_bins, "points_seconds": t_points, "table_seconds": t_table, "first_seconds": t_first,
+            "fiber_seconds": t_fiber,
             "simulation_seconds": t_sim, "model_seconds": per_model, "grid_metrics_minutes": metrics_s / 60,
             "grid_simulation_minutes": sims_s / 60, "ratio": ratio, "workers": workers}
+
+
+def _first_call_cost(call) -> float:
+    """CPU seconds of ``call`` beyond those of calling it again at once (what its first call builds)."""
+    first = _best_of_with_cpu(call, 1)[1]
+    return max(0.0, first - _best_of_with_cpu(call, 1)[1])
 
 
 #: the materials of ``bench table``: ``bench eval``'s default hair (tilted, rough: the typical case) and
