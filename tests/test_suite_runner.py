@@ -24,7 +24,7 @@ from fiberlab.errors import FiberlabError
 from fiberlab.analysis.measures import LOBES_TOTAL, MEASURES, measure_images
 from fiberlab.suite import store as st
 from fiberlab.suite.grid import PAPER, SuiteGrid, load_grid, task_seed
-from fiberlab.suite.runner import run_suite, run_task, simulate_task
+from fiberlab.suite.runner import fiber_groups, run_suite, run_task, simulate_task
 
 # 4 tasks, 3 absorption values; 4e5 rays keep a task near half a second on these 2 cores
 GRID = PAPER.subset(eta=[1.55], beta=[0.04, 0.3], alpha_deg=[-2], theta_i=[0.5, 1.0], mu_a=[0, 0.5, 4])
@@ -262,6 +262,28 @@ def test_a_killed_worker_changes_nothing(tmp_path, reference):
     # by another process: at least the one it was running had not finished when it died
     held = [st.read_marker(path, "-".join(k.split("-")[3:7])) for k in victim_keys]
     assert any(m["status"] == "done" and m["pid"] != pids[victim] for m in held)
+
+
+def test_fiber_groups_keep_one_fibers_traces_together_in_order():
+    tasks = list(GRID.tasks())
+    jobs = [("run", t) for t in tasks] + [("metrics", t) for t in tasks[:1]]
+    groups = fiber_groups(jobs)
+    assert [(k, [t.key for t in ts]) for k, ts in groups] == [
+        ("run", [t.key for t in tasks if t.index[:3] == (0, 0, 0)]),
+        ("run", [t.key for t in tasks if t.index[:3] == (0, 1, 0)]),
+        ("metrics", [tasks[0].key])]
+    assert sum(len(ts) for _, ts in groups) == len(jobs)
+
+
+def test_each_fibers_traces_run_in_one_worker_and_give_the_same_store(tmp_path, reference):
+    path = tmp_path / "s.zarr"
+    report = run_suite(GRID, path, rays=RAYS, workers=2, drjit_threads=1, progress=False)
+    assert report.ok and report.ran == 4
+    assert_same_store(path, reference)
+    pids = {}
+    for m in st.task_status(path).values():
+        pids.setdefault(json.dumps(m["coords"]["beta"]), set()).add(m["pid"])
+    assert len(pids) == 2 and all(len(p) == 1 for p in pids.values())
 
 
 def test_a_run_killed_with_sigkill_resumes_to_the_same_store(tmp_path, reference):

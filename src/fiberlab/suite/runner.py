@@ -303,6 +303,49 @@ def _job(kind, store_path, task, mu_a, rays, metrics, drjit_threads) -> dict:
     return fill_metrics(store_path, task, mu_a, metrics, drjit_threads)
 
 
+def _finished(marker: dict, kind: str) -> bool:
+    """Whether a task's marker says the job of this kind is done (simulated; or its metrics filled)."""
+    return marker.get("status") == "done" and (kind == "run" or bool(marker.get("metrics")))
+
+
+def fiber_groups(jobs) -> list[tuple[str, list[Task]]]:
+    """The jobs grouped by kind and fiber (eta, beta, alpha), in their order: a worker runs one
+    fiber's traces one after another, so the fiber's kernels and per-fiber state (compiled and built
+    at its first trace: 1-9 CPU-s per fiber, docs/benchmarks.md) serve its other traces instead of
+    being built again by every worker that meets the fiber."""
+    groups: dict[tuple, list[Task]] = {}
+    for kind, task in jobs:
+        groups.setdefault((kind, task.index[:3]), []).append(task)
+    return [(kind, tasks) for (kind, _), tasks in groups.items()]
+
+
+def _fiber_job(kind, store_path, tasks, mu_a, rays, metrics, drjit_threads) -> list[dict]:
+    """The jobs of one fiber group, one after another; a task already finished (a retried group)
+    is not run again: its marker is returned."""
+    markers = []
+    for task in tasks:
+        m = st.read_marker(store_path, task.key) or {}
+        if _finished(m, kind):
+            markers.append(m)
+        else:
+            markers.append(_job(kind, store_path, task, mu_a, rays, metrics, drjit_threads))
+    return markers
+
+
+def _group_failure(store_path, kind: str, task: Task, error: BaseException, rays: int) -> dict:
+    """The marker of one task of a group that kept failing: its own marker where the task finished
+    before the failure, else a failed one (written for a simulation; the metrics error recorded
+    beside a done task's marker)."""
+    m = st.read_marker(store_path, task.key) or {}
+    if _finished(m, kind):
+        return m
+    failed = st.new_marker(task, "failed", error=_error_text(error), rays=int(rays))
+    if kind == "run":
+        st.write_marker(store_path, task.key, failed)
+        return failed
+    return dict(m, metrics_error=failed["error"])
+
+
 def _run_distributed(jobs, store_path, mu_a, rays, metrics, scheduler, workers, drjit_threads, record,
                      report) -> None:
     import logging
@@ -327,22 +370,19 @@ def _run_distributed(jobs, store_path, mu_a, rays, metrics, scheduler, workers, 
             report.startup_seconds = time.perf_counter() - t0
             report.workers, report.drjit_threads = len(info), drjit_threads or 0
             by_future = {}
-            for kind, task in jobs:
-                fut = client.submit(_job, kind, str(store_path), task, mu_a, rays, metrics, drjit_threads,
-                                    key=f"fiberlab-suite-{kind}-{task.key}-{os.getpid()}-{id(jobs):x}",
+            for kind, tasks in fiber_groups(jobs):
+                fut = client.submit(_fiber_job, kind, str(store_path), tasks, mu_a, rays, metrics, drjit_threads,
+                                    key=f"fiberlab-suite-{kind}-{tasks[0].key}-{os.getpid()}-{id(jobs):x}",
                                     pure=False, retries=2)
-                by_future[fut] = (kind, task)
+                by_future[fut] = (kind, tasks)
             for fut in as_completed(by_future):
-                kind, task = by_future[fut]
+                kind, tasks = by_future[fut]
                 try:
-                    marker = fut.result()
+                    markers = fut.result()
                 except Exception as e:  # the worker died too often or the write kept failing
-                    marker = st.new_marker(task, "failed", error=_error_text(e), rays=int(rays))
-                    if kind == "run":
-                        st.write_marker(store_path, task.key, marker)
-                    else:
-                        marker = dict(st.read_marker(store_path, task.key) or {}, metrics_error=marker["error"])
-                record(kind, task, marker)
+                    markers = [_group_failure(store_path, kind, task, e, rays) for task in tasks]
+                for task, marker in zip(tasks, markers):
+                    record(kind, task, marker)
     finally:
         if cluster is not None:
             cluster.close()

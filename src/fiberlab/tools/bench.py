@@ -390,9 +390,10 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     table's device copy, ...): timed as the warm-up call's CPU time less the same call repeated, for
     the sampled fiber ("first": the material's first fiber) and then for a second fiber of the same
     material, another alpha ("fiber"). Extrapolation: per (eta, beta) the sampled trace's time x 55
-    traces, plus per worker one table build, one "first" and four "fiber" costs per material (the
-    suite's workers take the tasks in grid order, so every worker meets every fiber), divided by
-    the workers (the cores). Costs once per process (kernels every fiber shares, material-independent tables) are
+    traces, plus per worker one table build per material, plus the first traces: the suite gives
+    each fiber's traces to one worker (fiberlab.suite.runner.fiber_groups), so each of a material's
+    five fibers pays "first" where it is the first of its material on its worker (at most one per
+    worker) and "fiber" otherwise; all divided by the workers (the cores). Costs once per process (kernels every fiber shares, material-independent tables) are
     paid in a warm-up before the sample and left out."""
     import drjit as dr
 
@@ -455,13 +456,14 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     _print(out, "grid  where the models' image time goes (wall, summed over the sample): "
                 + ", ".join(f"{m} {100 * s / total:.0f} %" for m, s in sorted(per_model.items(), key=lambda x: -x[1])))
     tables = sum(t_table.values())
-    firsts = sum(t_first.values()) + (GRID_FIBERS_PER_MATERIAL - 1) * sum(t_fiber.values())
-    metrics_s = (GRID_TRACES_PER_MATERIAL * sum(t_bins.values()) + workers * (tables + firsts)) / workers
+    openers = min(workers, GRID_FIBERS_PER_MATERIAL)        # a material's first fiber on each worker
+    firsts = openers * sum(t_first.values()) + (GRID_FIBERS_PER_MATERIAL - openers) * sum(t_fiber.values())
+    metrics_s = (GRID_TRACES_PER_MATERIAL * sum(t_bins.values()) + workers * tables + firsts) / workers
     sims_s = GRID_TRACES_PER_MATERIAL * sum(t_sim.values()) / workers
     load = os.getloadavg()
     _print(out, f"grid  paper grid estimate ({PAPER_GRID_TRACES} traces, 14 μa, {PAPER_RAYS:.0e} rays, automatic k, "
                 f"{workers} workers, load {load[0]:.1f}): simulations {sims_s / 60:.1f} min + metrics "
-                f"{metrics_s / 60:.1f} min (of which tables {tables / 60:.1f} and first traces {firsts / 60:.1f}) = "
+                f"{metrics_s / 60:.1f} min (of which tables {tables / 60:.1f} and first traces {firsts / workers / 60:.1f}) = "
                 f"{(sims_s + metrics_s) / 60:.1f} min   (goal 60 min: ratio "
                 f"{60 * 60 / (sims_s + metrics_s):.2f})")
     return {"metrics_seconds": t_bins, "points_seconds": t_points, "table_seconds": t_table, "first_seconds": t_first,
