@@ -273,9 +273,15 @@ def test_fiber_groups_keep_one_fibers_traces_together_in_order():
         ("run", [t.key for t in tasks if t.index[:3] == (0, 1, 0)]),
         ("metrics", [tasks[0].key])]
     assert sum(len(ts) for _, ts in groups) == len(jobs)
+    # too few fibers for the workers: the groups are split (here into single traces)
+    assert [len(ts) for _, ts in fiber_groups(jobs, min_groups=5)] == [1, 1, 1, 1, 1]
 
 
-def test_each_fibers_traces_run_in_one_worker_and_give_the_same_store(tmp_path, reference):
+def test_each_fibers_traces_run_in_one_worker_and_give_the_same_store(tmp_path, reference, monkeypatch):
+    import fiberlab.suite.runner as runner
+
+    # whole fibers even though this grid has fewer fibers than four per worker
+    monkeypatch.setattr(runner, "fiber_groups", lambda jobs, min_groups=1: fiber_groups(jobs))
     path = tmp_path / "s.zarr"
     report = run_suite(GRID, path, rays=RAYS, workers=2, drjit_threads=1, progress=False)
     assert report.ok and report.ran == 4

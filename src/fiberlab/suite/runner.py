@@ -308,15 +308,18 @@ def _finished(marker: dict, kind: str) -> bool:
     return marker.get("status") == "done" and (kind == "run" or bool(marker.get("metrics")))
 
 
-def fiber_groups(jobs) -> list[tuple[str, list[Task]]]:
+def fiber_groups(jobs, min_groups: int = 1) -> list[tuple[str, list[Task]]]:
     """The jobs grouped by kind and fiber (eta, beta, alpha), in their order: a worker runs one
     fiber's traces one after another, so the fiber's kernels and per-fiber state (compiled and built
     at its first trace: 1-9 CPU-s per fiber, docs/benchmarks.md) serve its other traces instead of
-    being built again by every worker that meets the fiber."""
+    being built again by every worker that meets the fiber. A fiber's group is split into pieces of
+    at most len(jobs) // min_groups traces, so that a grid of few fibers still gives every worker
+    work (the run's ``min_groups``: four per worker)."""
+    size = max(1, len(jobs) // max(1, int(min_groups)))
     groups: dict[tuple, list[Task]] = {}
     for kind, task in jobs:
         groups.setdefault((kind, task.index[:3]), []).append(task)
-    return [(kind, tasks) for (kind, _), tasks in groups.items()]
+    return [(kind, tasks[i:i + size]) for (kind, _), tasks in groups.items() for i in range(0, len(tasks), size)]
 
 
 def _fiber_job(kind, store_path, tasks, mu_a, rays, metrics, drjit_threads) -> list[dict]:
@@ -370,7 +373,7 @@ def _run_distributed(jobs, store_path, mu_a, rays, metrics, scheduler, workers, 
             report.startup_seconds = time.perf_counter() - t0
             report.workers, report.drjit_threads = len(info), drjit_threads or 0
             by_future = {}
-            for kind, tasks in fiber_groups(jobs):
+            for kind, tasks in fiber_groups(jobs, min_groups=4 * max(1, len(info))):
                 fut = client.submit(_fiber_job, kind, str(store_path), tasks, mu_a, rays, metrics, drjit_threads,
                                     key=f"fiberlab-suite-{kind}-{tasks[0].key}-{os.getpid()}-{id(jobs):x}",
                                     pure=False, retries=2)
