@@ -5,7 +5,7 @@ simulated lobe holds >= 1e-3). Nothing is written into the store; ``--out`` keep
 and, beside them, the store's own metrics of every model where it has them (npz: checkout, stored,
 noise, energy).
 
-    .venv/bin/python scripts/fiberlab2026_suite_sample.py /work/grid/paper.zarr --out fl2026_suite.npz
+    .venv/bin/python scripts/fiberlab2026_suite_sample.py paper.zarr --out fl2026_suite.npz
 """
 from __future__ import annotations
 
