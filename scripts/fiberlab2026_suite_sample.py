@@ -10,6 +10,7 @@ noise, energy).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import time
 
@@ -18,6 +19,7 @@ import numpy as np
 from fiberlab.analysis.measures import LOBES_TOTAL, MEASURES
 from fiberlab.analysis.metrics import model_metrics
 from fiberlab.suite import store as st
+from fiberlab.suite.grid import SuiteGrid
 from fiberlab.tools.bench import GRID_SAMPLE
 
 LOBES = ("R", "TT", "TRT", "total")
@@ -30,16 +32,13 @@ def main():
     ap.add_argument("--max-supersample", type=int, default=4)
     args = ap.parse_args()
     ds = st.open_store(args.store)
-    grid = st.store_grid(args.store)
-    axes = {k: grid[k] for k in ("eta", "beta", "alpha", "theta_i")}
-    near = lambda axis, x: min(range(len(axis)), key=lambda i: abs(axis[i] - x))  # noqa: E731
+    grid = SuiteGrid.from_json(json.dumps(st.store_grid(args.store)))
     rel = MEASURES.index("rel_l1")
     models = list(ds.model.values)
     checkout, stored, noise, energy = [], [], [], []
     t0 = time.perf_counter()
     for eta, beta, alpha_deg, theta_i, _ in GRID_SAMPLE:
-        index = (near(axes["eta"], eta), near(axes["beta"], beta), near(axes["alpha"], math.radians(alpha_deg)),
-                 near(axes["theta_i"], theta_i))
+        index = grid.nearest_task(eta, beta, math.radians(alpha_deg), theta_i).index
         sim = st.task_simulation(args.store, index)
         m = model_metrics(sim, models=["fiberlab2026"], max_supersample=args.max_supersample)
         checkout.append(m.sel(model="fiberlab2026").transpose("measure", "mu_a", "lobe_total").values[rel])

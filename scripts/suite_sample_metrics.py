@@ -48,12 +48,10 @@ def main(argv=None) -> int:
     for eta, beta, alpha_deg, theta_i, _ in GRID_SAMPLE[: args.first]:
         if beta < args.min_beta:
             continue
-        near = lambda axis, x: min(range(len(axis)), key=lambda i: abs(axis[i] - x))  # noqa: E731
-        index = (near(grid.eta, eta), near(grid.beta, beta), near(grid.alpha, math.radians(alpha_deg)),
-                 near(grid.theta_i, theta_i))
-        marker = status["-".join(map(str, index))]
+        task = grid.nearest_task(eta, beta, math.radians(alpha_deg), theta_i)
+        marker = status[task.key]
         if marker.get("status") == "done" and not marker.get("metrics"):
-            jobs.append(index)
+            jobs.append(task.index)
     print(f"{len(jobs)} sampled tasks to score", flush=True)
     with ProcessPoolExecutor(args.workers) as pool:
         futures = [pool.submit(_fill, args.store, index, grid.mu_a) for index in jobs]

@@ -73,6 +73,12 @@ def test_paper_grid_is_the_papers_section_2_1():
     assert PAPER.theta_i[-1] == 1.55 and PAPER.beta[0] == 0.0025 and PAPER.mu_a[-1] == 16
 
 
+def test_nearest_task_picks_the_nearest_value_on_each_axis():
+    t = PAPER.nearest_task(1.17, 0.045, math.radians(-3.1), 1.52)
+    assert t.index == (0, 5, 0, 9) and t.beta == 0.04 and t.theta_i == 1.5
+    assert PAPER.nearest_task(t.eta, t.beta, t.alpha, t.theta_i).index == t.index     # exact values
+
+
 def test_grid_files_take_missing_keys_from_the_paper(tmp_path):
     toml = tmp_path / "g.toml"
     toml.write_text("beta = [0.2, 0.05]\nalpha_deg = [-2.0]\ntheta_i = [0.9, 0.2]\n")

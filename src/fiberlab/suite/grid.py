@@ -169,6 +169,12 @@ class SuiteGrid:
                 raise FiberlabError(f"task index {tuple(index)} is outside the grid ({a} has {n} values)")
         return Task((ie, ib, ia, it), self.eta[ie], self.beta[ib], self.alpha[ia], self.theta_i[it], self.microfacets)
 
+    def nearest_task(self, eta: float, beta: float, alpha: float, theta_i: float) -> Task:
+        """The task whose coordinates are nearest to these on each axis (alpha in radians)."""
+        index = [min(range(len(axis)), key=lambda i: abs(axis[i] - x))
+                 for axis, x in zip((self.eta, self.beta, self.alpha, self.theta_i), (eta, beta, alpha, theta_i))]
+        return self.task(index)
+
     def subset(self, **axes) -> "SuiteGrid":
         """This grid with some axes replaced (``alpha`` in radians or ``alpha_deg`` in degrees) and,
         with ``microfacets``, another distribution; ``None`` keeps an axis."""
