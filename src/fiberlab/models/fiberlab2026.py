@@ -249,8 +249,7 @@ class SimulatedEnergies:
 
     def shape_fiber(self) -> Fiber:
         """The fiber of the shape tally: this one with the single channel :func:`shape_mu_a`."""
-        f = self.fiber
-        return Fiber(eta=f.eta, beta=f.beta, alpha=f.alpha, mu_a=[self.shape_mu_a], microfacets=f.microfacets)
+        return self.fiber.with_(mu_a=[self.shape_mu_a])
 
     def shape_seed(self, k: int) -> int:
         """The seed of node k's shape tally (SHAPE_SEED + k for the default energy seed)."""
@@ -276,14 +275,21 @@ class SimulatedEnergies:
             self.shape_mean[s, :, k] = _fill_bins(m, ok)
             self.shape_std[s, :, k] = _fill_bins(sd, ok)
 
-    def shape_at(self, theta_i):
-        """(power, mean, std), each (len(FITTED_GEOMETRY), SHAPE_BINS, len(theta_i)), of the shape
-        tally at incidences theta_i (numpy, linear between nodes; a node without the lobe gives way
-        to its neighbour; NaN where neither holds it)."""
+    def bracket(self, theta_i) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(theta_i, j, f): the incidences as a float64 array, the index j of the node after each
+        (nodes j - 1 and j around it, simulated here if they are not yet) and the fraction f in
+        [0, 1] of the way from node j - 1 to j (clamped beyond the end nodes)."""
         t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
         j = np.clip(np.searchsorted(self.theta, t), 1, self.theta.size - 1)
         self.ensure(np.concatenate([j - 1, j]))
         f = np.clip((t - self.theta[j - 1]) / (self.theta[j] - self.theta[j - 1]), 0.0, 1.0)
+        return t, j, f
+
+    def shape_at(self, theta_i):
+        """(power, mean, std), each (len(FITTED_GEOMETRY), SHAPE_BINS, len(theta_i)), of the shape
+        tally at incidences theta_i (numpy, linear between nodes; a node without the lobe gives way
+        to its neighbour; NaN where neither holds it)."""
+        _, j, f = self.bracket(theta_i)
         return tuple(_lerp_nodes(a, j, f) for a in (self.shape_power, self.shape_mean, self.shape_std))
 
     def _profile_moments(self, k: int, S: np.ndarray) -> None:
@@ -303,11 +309,7 @@ class SimulatedEnergies:
     def profile_at(self, theta_i, lobe: int):
         """(mean, std) of theta_o of ``lobe`` at incidences theta_i (numpy, linear between nodes; NaN
         where a neighbouring node has no profile)."""
-        t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
-        j = np.clip(np.searchsorted(self.theta, t), 1, self.theta.size - 1)
-        self.ensure(np.concatenate([j - 1, j]))
-        f = (t - self.theta[j - 1]) / (self.theta[j] - self.theta[j - 1])
-        f = np.clip(f, 0.0, 1.0)
+        _, j, f = self.bracket(theta_i)
         out = []
         for a in (self.profile_mean[lobe], self.profile_std[lobe]):
             out.append((1.0 - f) * a[j - 1] + f * a[j])
@@ -320,9 +322,7 @@ class SimulatedEnergies:
     def at(self, theta_i) -> np.ndarray:
         """(lobe, channel, len(theta_i)) energies at incidences theta_i (numpy, linear in theta_i;
         the end nodes' values beyond them)."""
-        t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
-        j = np.clip(np.searchsorted(self.theta, t), 1, self.theta.size - 1)
-        self.ensure(np.concatenate([j - 1, j]))
+        t, _, _ = self.bracket(theta_i)
         return np.stack([np.stack([np.interp(t, self.theta, e) for e in lobe]) for lobe in self.energy])
 
 
@@ -550,9 +550,7 @@ class FiberLab2026(NonSeparable):
         f = self.fiber
         t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
         power, _, _ = self.energies_table.shape_at(t)
-        tab = self.energies_table
-        j = np.clip(np.searchsorted(tab.theta, t), 1, tab.theta.size - 1)
-        fr = np.clip((t - tab.theta[j - 1]) / (tab.theta[j] - tab.theta[j - 1]), 0.0, 1.0)
+        _, j, fr = self.energies_table.bracket(t)
         node_cone, node_sd = self.node_geometry(np.concatenate([j - 1, j]))
         out = {}
         for s_, p in enumerate(FITTED_GEOMETRY):
