@@ -393,8 +393,9 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     traces, plus per worker one table build per material, plus the first traces: the suite gives
     each fiber's traces to one worker (fiberlab.suite.runner.fiber_groups), so each of a material's
     five fibers pays "first" where it is the first of its material on its worker (at most one per
-    worker) and "fiber" otherwise; all divided by the workers (the cores). Costs once per process (kernels every fiber shares, material-independent tables) are
-    paid in a warm-up before the sample and left out."""
+    worker) and "fiber" otherwise; all divided by the workers (the cores). Costs once per process
+    (kernels every fiber shares, material-independent tables) are paid in a warm-up before the
+    sample and left out."""
     import drjit as dr
 
     from ..analysis.metrics import MODELS, model_metrics, supersample_for
