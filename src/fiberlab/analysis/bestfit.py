@@ -37,7 +37,7 @@ import numpy as np
 
 from .. import backend as _backend
 from ..grid import LOBES, LatLong
-from ..lobes.longitudinal import longitudinal_scattering
+from ..lobes.longitudinal import lobe_terms, longitudinal_from_terms
 from ..models.deon2011 import DEon2011, cone_shift, longitudinal_std
 from .measures import longitudinal_profile, profile_peak, profile_width
 
@@ -79,12 +79,17 @@ def longitudinal_rows(cone: np.ndarray, sigma: np.ndarray, grid: LatLong, subrow
     n, m = cone.size, th.size
     mod = _backend.arrays(backend)
     F, UInt = mod.Float64, mod.UInt32
-    # the (candidate, sub-row) grid is built and averaged inside the kernel: only the row means
-    # come back to numpy (subrows x less data), the same float64 numbers
+    # M's factors of a candidate alone and cos theta_o of a sub-row alone are computed once each
+    # (half the kernel's transcendental functions); the (candidate, sub-row) grid is built and
+    # averaged inside the kernel: only the row means come back to numpy, the same float64 numbers
+    terms = lobe_terms(F(sigma ** 2), F(cone))
+    theta_o = F(th)
+    cos_o = dr.cos(theta_o)
+    dr.eval(terms, cos_o)
     idx = dr.arange(UInt, n * m)
     cand, row = idx // m, idx % m
-    vals = longitudinal_scattering(dr.gather(F, F(sigma ** 2), cand), dr.gather(F, F(cone), cand),
-                                   dr.gather(F, F(th), row))
+    vals = longitudinal_from_terms([dr.gather(F, t, cand) for t in terms], dr.gather(F, theta_o, row),
+                                   dr.gather(F, cos_o, row))
     means = dr.block_sum(vals, subrows) * (1.0 / subrows)
     return np.asarray(means, dtype=np.float64).reshape(n, grid.n_theta)
 

@@ -63,7 +63,7 @@ def wrapped_gaussian_columns(rows: np.ndarray, centres: np.ndarray, weights: np.
     n_band = int(math.ceil(2.0 * half)) + 2
     scale = width / sigma
     b = np.arange(n_band, dtype=np.int64)
-    out = np.zeros((n_rows * n_cols, n_ch))
+    out = None
     step = max(1, _CHUNK_ENTRIES // n_band)                       # bounded memory for wide bands
     edges = np.arange(n_band + 1, dtype=np.float64)
     for s in range(0, rows.size, step):
@@ -76,7 +76,11 @@ def wrapped_gaussian_columns(rows: np.ndarray, centres: np.ndarray, weights: np.
         # one sparse column per node (its band); duplicate rows (a band wider than the circle) add up
         mat = sparse.csc_matrix((val.ravel(), flat.ravel(), np.arange(0, x.size * n_band + 1, n_band)),
                                 shape=(n_rows * n_cols, x.size))
-        out += mat @ weights[s:s + step]
+        part = mat @ weights[s:s + step]
+        if out is None:                                           # (the product is the first chunk's sum)
+            out = part
+        else:
+            out += part
     return out.reshape(out_shape)
 
 
@@ -100,9 +104,8 @@ def azimuthal_columns(orders: Sequence[tuple[int, float, np.ndarray | None]], th
     theta_d = np.asarray(theta_d, dtype=np.float64).ravel()
     n_rows = theta_d.size
     mus = [float(m) for m in mu_a]
-    out = np.zeros((n_rows, n_cols, len(mus)))
     if not orders:
-        return out
+        return np.zeros((n_rows, n_cols, len(mus)))
     h, wq, td, F64 = _node_grid(theta_d, n_nodes)
     eta_p = eta_perp(eta, td)
     node_rows = np.repeat(np.arange(n_rows), n_nodes)
@@ -116,11 +119,16 @@ def azimuthal_columns(orders: Sequence[tuple[int, float, np.ndarray | None]], th
             weights = weights * np.repeat(np.asarray(factor, dtype=np.float64), n_nodes)[:, None]
         centres = np.asarray(shift, dtype=np.float64)
         by_sigma.setdefault(math.sqrt(max(float(v_n), 0.0)), []).append((centres, weights))
+    out = None
     for sigma, parts in by_sigma.items():          # orders of one width share one sparse product
         centres = np.concatenate([c for c, _ in parts])
         weights = np.concatenate([w for _, w in parts])
         rows = np.tile(node_rows, len(parts))
-        out += wrapped_gaussian_columns(rows, centres, weights, sigma, n_rows, n_cols)
+        columns = wrapped_gaussian_columns(rows, centres, weights, sigma, n_rows, n_cols)
+        if out is None:
+            out = columns
+        else:
+            out += columns
     return out
 
 

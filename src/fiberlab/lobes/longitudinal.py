@@ -20,7 +20,7 @@ import drjit as dr
 
 from ..special import TINY_FLOAT32, expm1, i0e_f32_factors, is_f32_array, log1mexp, log_i0e
 
-__all__ = ["longitudinal_scattering", "sample_longitudinal",
+__all__ = ["longitudinal_scattering", "lobe_terms", "longitudinal_from_terms", "sample_longitudinal",
            "prepare_longitudinal_sample", "sample_longitudinal_prepared"]
 
 _V_MIN = 1e-30  # v is clamped here only to keep 1/v finite (lobes reach v ~ 1e-7: TT in water)
@@ -32,24 +32,32 @@ def _fold_cone(theta_cone):
     return dr.select(beyond, dr.copysign(dr.pi, theta_cone) - theta_cone, theta_cone)
 
 
-def _exponent_and_bessel_argument(v, theta_cone, theta_o, cos_cone=None):
-    """(e, a) with ln M = e + ln i0e(a), without cancellation for any v > 0.
-
-    Using csch(1/v) = 2 e^{-1/v} / (1 - e^{-2/v}) and ln I0(a) = a + ln i0e(a), the three terms of
-    size 1/v in ln M combine exactly into -(1 - cos(theta_o - theta_cone))/v (docs/theory.md §1.2
-    "exact log form", rearranged):
-
-        e = -2 sin^2((theta_o - theta_cone)/2) / v - ln v - ln(1 - e^{-2/v}),
-        a = cos theta_cone cos theta_o / v
-
-    ``cos_cone``: cos theta_cone where the caller has it (a cone in [-pi/2, pi/2] from an asin).
-    """
+def lobe_terms(v, theta_cone, cos_cone=None):
+    """The factors of M that depend on the lobe (v, theta_cone) alone, for evaluating one lobe at
+    many theta_o (:func:`longitudinal_from_terms`): (1/v, the folded cone, its cosine, ln v +
+    ln(1 - e^{-2/v})), float64. ``cos_cone``: cos theta_cone where the caller has it (a cone in
+    [-pi/2, pi/2] from an asin)."""
     v = dr.maximum(v, _V_MIN)
     inv_v = 1.0 / v
     tc = _fold_cone(theta_cone)
-    a = dr.maximum((dr.cos(tc) if cos_cone is None else cos_cone) * dr.cos(theta_o), 0.0) * inv_v
+    return inv_v, tc, dr.cos(tc) if cos_cone is None else cos_cone, _log_normaliser(v, inv_v)
+
+
+def longitudinal_from_terms(terms, theta_o, cos_o=None):
+    """M (float64) from :func:`lobe_terms` at theta_o, with ``cos_o`` = cos theta_o where the caller
+    has it: the same numbers as :func:`longitudinal_scattering`, bit for bit.
+
+    Using csch(1/v) = 2 e^{-1/v} / (1 - e^{-2/v}) and ln I0(a) = a + ln i0e(a), the three terms of
+    size 1/v in ln M combine exactly into -(1 - cos(theta_o - theta_cone))/v (docs/theory.md §1.2
+    "exact log form", rearranged), so ln M = e + ln i0e(a) without cancellation for any v > 0:
+
+        e = -2 sin^2((theta_o - theta_cone)/2) / v - ln v - ln(1 - e^{-2/v}),
+        a = cos theta_cone cos theta_o / v
+    """
+    inv_v, tc, cos_tc, log_norm = terms
+    a = dr.maximum(cos_tc * (dr.cos(theta_o) if cos_o is None else cos_o), 0.0) * inv_v
     s = dr.sin(0.5 * (theta_o - tc))
-    return -2.0 * s * s * inv_v - _log_normaliser(v, inv_v), a
+    return dr.exp(-2.0 * s * s * inv_v - log_norm + log_i0e(a))
 
 
 def _log_normaliser(v, inv_v):
@@ -104,12 +112,11 @@ def longitudinal_scattering(v, theta_cone, theta_o, cos_cone=None):
     convention int M cos(theta_o) d theta_o = 1. Finite and >= 0 for all inputs (v clamped > 0).
     ``cos_cone`` (optional) is cos theta_cone for a cone within [-pi/2, pi/2], known to the caller.
 
-    float64: the exact log form (:func:`_exponent_and_bessel_argument`); float32 arrays: the same
+    float64: the exact log form (:func:`longitudinal_from_terms`); float32 arrays: the same
     terms with fewer transcendental functions (:func:`_longitudinal_f32`)."""
     if is_f32_array(theta_o) or is_f32_array(theta_cone) or is_f32_array(v):
         return _longitudinal_f32(v, theta_cone, theta_o, cos_cone)
-    e, a = _exponent_and_bessel_argument(v, theta_cone, theta_o, cos_cone)
-    return dr.exp(e + log_i0e(a))
+    return longitudinal_from_terms(lobe_terms(v, theta_cone, cos_cone), theta_o)
 
 
 #: floor on the uniform of sampleM's radial step (half the smallest float32 cell of [0, 1))

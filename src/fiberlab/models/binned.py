@@ -105,15 +105,23 @@ def _row_slope(N: np.ndarray, theta: np.ndarray) -> np.ndarray:
 
 
 def _block_mean(m: np.ndarray, N: np.ndarray, g: LatLong, k: int) -> np.ndarray:
-    """The mean of m x N over each bin's k x k sub-grid points: m (rows, cols) or (rows, 1) (a
-    factor constant along the row), N (rows, cols, channels); (n_theta, n_phi, channels). One
-    einsum: no (rows, cols, channels) temporary."""
+    """The mean of m x N over each bin's k x k sub-grid points: m (rows, cols), N (rows, cols,
+    channels); (n_theta, n_phi, channels). One einsum: no (rows, cols, channels) temporary."""
     Nb = N.reshape(g.n_theta, k, g.n_phi, k, N.shape[-1])
-    if m.shape[1] == 1:
-        out = np.einsum("ai,aibjc->abc", m.reshape(g.n_theta, k), Nb)
-    else:
-        out = np.einsum("aibj,aibjc->abc", m.reshape(g.n_theta, k, g.n_phi, k), Nb)
+    out = np.einsum("aibj,aibjc->abc", m.reshape(g.n_theta, k, g.n_phi, k), Nb)
     return out * out.dtype.type(1.0 / (k * k))
+
+
+def _row_block_mean(m: np.ndarray, N_cols: np.ndarray, g: LatLong, k: int) -> np.ndarray:
+    """:func:`_block_mean` for a factor constant along the sub-row, m (rows, 1), from N already
+    summed over each bin's k sub-columns, N_cols (rows, n_phi, channels)."""
+    out = np.einsum("ai,aibc->abc", m.reshape(g.n_theta, k), N_cols.reshape(g.n_theta, k, g.n_phi, -1))
+    return out * out.dtype.type(1.0 / (k * k))
+
+
+def _column_sums(N: np.ndarray, g: LatLong, k: int) -> np.ndarray:
+    """N (rows, cols, channels) summed over each bin's k sub-columns: (rows, n_phi, channels)."""
+    return N.reshape(N.shape[0], g.n_phi, k, N.shape[-1]).sum(axis=2)
 
 
 class _Factors:
@@ -125,10 +133,17 @@ class _Factors:
             self._slopes[p] = _row_slope(self.N[p], self.theta_r)
         return self._slopes[p]
 
+    def column_sums(self, p: int, g: LatLong) -> tuple[np.ndarray, np.ndarray]:
+        """N_p and its slope summed over each bin's sub-columns (what a lobe whose M does not depend
+        on phi needs), computed once."""
+        if p not in self._column_sums:
+            self._column_sums[p] = (_column_sums(self.N[p], g, self.k), _column_sums(self.slope(p), g, self.k))
+        return self._column_sums[p]
+
     def __init__(self, model, theta_i: float, g: LatLong, k: int):
         f = model.fiber
         self.k = k
-        self._slopes = {}
+        self._slopes, self._column_sums = {}, {}
         mus = list(f.mu_a)
         n_mu = len(mus)
         theta_r, fine1 = _rows(g, k, ROW_POINTS_1D)
@@ -238,7 +253,11 @@ def binned_lobes(model, theta_i: float, g: LatLong, k: int, constant_geometry: b
             m = np.asarray(m + dr.zeros(F, dr.width(TO)), dtype=real).reshape(n_r, q, n_c)
             m0 = m.mean(axis=1)
             m1 = np.einsum("rqc,rq->rc", m, (fine - theta_r[:, None]).astype(real)) * real(1.0 / q)
-        avg = (_block_mean(m0, fac.N[p], g, k) + _block_mean(m1, fac.slope(p), g, k))   # (theta, phi, channels)
+        if separable:
+            N_cols, slope_cols = fac.column_sums(p, g)
+            avg = _row_block_mean(m0, N_cols, g, k) + _row_block_mean(m1, slope_cols, g, k)
+        else:
+            avg = _block_mean(m0, fac.N[p], g, k) + _block_mean(m1, fac.slope(p), g, k)   # (theta, phi, channels)
         S[LOBES.index(name)] = np.moveaxis(np.broadcast_to(avg, (g.n_theta, g.n_phi, n_mu)), -1, 0)
     for name in ("TRRT", "rest"):
         if name in model.lobe_names:
