@@ -7,13 +7,15 @@ The validation suite compares model images with the simulator's histogram, whose
 
 so its average over a column [a, a + dphi) is exact per node: the Gaussian's integral over the
 column, (Phi_N((a + dphi - mu)/sigma) - Phi_N((a - mu)/sigma)) / dphi summed over the unwrapped
-images, with Phi_N the normal CDF (erf). That replaces point sub-sampling in phi (which, for the
+images, with Phi_N the normal CDF. That replaces point sub-sampling in phi (which, for the
 narrow lobes of small beta, needs many points per bin and still does not converge: docs/report.md)
 by the limit it approaches, and it needs each node only where its Gaussian has weight:
 :data:`TAIL_SIGMAS` standard deviations either side (the omitted mass is < 2e-9 of the node's).
 
 A, Phi and the Fresnel factor are the functions of :mod:`fiberlab.lobes.azimuthal` (one formula,
-one place); this module only integrates the mixture over columns, in float64 on the host.
+one place); this module only integrates the mixture over columns, in float64: the column
+integrals of every node in one Dr.Jit kernel (:func:`_band_averages`), their weighted sum over the
+nodes as a sparse product.
 """
 from __future__ import annotations
 
@@ -23,7 +25,6 @@ from typing import Sequence
 import drjit as dr
 import numpy as np
 from scipy import sparse
-from scipy.special import ndtr
 
 from .. import backend as _backend
 from ..frame import eta_perp
@@ -62,19 +63,24 @@ def wrapped_gaussian_columns(rows: np.ndarray, centres: np.ndarray, weights: np.
     half = TAIL_SIGMAS * sigma / width
     n_band = int(math.ceil(2.0 * half)) + 2
     scale = width / sigma
-    b = np.arange(n_band, dtype=np.int64)
+    index = np.int32 if n_rows * n_cols < 2**31 else np.int64   # scipy's own index type
+    b = np.arange(n_band, dtype=index)
     out = None
     step = max(1, _CHUNK_ENTRIES // n_band)                       # bounded memory for wide bands
-    edges = np.arange(n_band + 1, dtype=np.float64)
     for s in range(0, rows.size, step):
         x = x_all[s:s + step]
-        j0 = np.floor(x - half)
-        cdf = ndtr(((j0 - x)[:, None] + edges[None, :]) * scale)  # at the band's column edges
-        val = np.diff(cdf, axis=1) * (1.0 / width)                # column average of the Gaussian
-        cols = j0.astype(np.int64)[:, None] + b[None, :]          # unwrapped column index
-        flat = rows[s:s + step, None] * n_cols + np.remainder(cols, n_cols)
+        j0, val = _band_averages(x, half, scale, width, n_band)
+        # the band's columns folded modulo n_cols: the first column by a remainder per node and the
+        # rest by one subtraction where the band wraps (a remainder per band entry costs as much as
+        # the normal CDF)
+        col = np.remainder(j0, n_cols).astype(index)[:, None] + b[None, :]
+        if n_band <= n_cols:                                      # a band wraps at most once
+            np.subtract(col, index(n_cols), out=col, where=col >= n_cols)
+        else:
+            np.remainder(col, index(n_cols), out=col)
+        flat = col + (rows[s:s + step] * n_cols).astype(index)[:, None]
         # one sparse column per node (its band); duplicate rows (a band wider than the circle) add up
-        mat = sparse.csc_matrix((val.ravel(), flat.ravel(), np.arange(0, x.size * n_band + 1, n_band)),
+        mat = sparse.csc_matrix((val.ravel(), flat.ravel(), np.arange(0, x.size * n_band + 1, n_band, dtype=index)),
                                 shape=(n_rows * n_cols, x.size))
         part = mat @ weights[s:s + step]
         if out is None:                                           # (the product is the first chunk's sum)
@@ -82,6 +88,30 @@ def wrapped_gaussian_columns(rows: np.ndarray, centres: np.ndarray, weights: np.
         else:
             out += part
     return out.reshape(out_shape)
+
+
+def _band_averages(x: np.ndarray, half: float, scale: float, width: float, n_band: int):
+    """(j0, val): the first column of each node's band, floor(x - half), and the average of the
+    node's Gaussian over the band's n_band columns, (nodes, n_band). x: the centres in column units,
+    half: the band's half width in columns, scale: the column width in sigma.
+
+    One Dr.Jit kernel: each column's integral as the difference of erf at its two edges (erf is
+    odd and accurate to 2e-16 absolute, so the difference loses nothing that matters at the
+    node's unit mass), clamped at 0 where rounding would make a far-tail column negative. The
+    constants are opaque, so one compiled kernel serves every width."""
+    mod = _backend.arrays("llvm")
+    F, UInt = mod.Float64, mod.UInt32
+    n = x.size
+    xs = F(x)
+    j0 = dr.floor(xs - dr.opaque(F, half))
+    idx = dr.arange(UInt, n * n_band)
+    band = dr.opaque(UInt, n_band)
+    node, edge = idx // band, idx % band
+    lo = dr.gather(F, j0 - xs, node) + F(edge)                    # the column's left edge - x
+    s = dr.opaque(F, scale / math.sqrt(2.0))
+    val = dr.maximum(dr.erf((lo + 1.0) * s) - dr.erf(lo * s), 0.0) * dr.opaque(F, 0.5 / width)
+    dr.eval(j0, val)
+    return np.asarray(j0, dtype=np.float64), np.asarray(val, dtype=np.float64).reshape(n, n_band)
 
 
 def _node_grid(theta_d: np.ndarray, n_nodes: int):
