@@ -48,3 +48,19 @@ def test_retained_memory_is_reused_without_page_faults_and_the_default_faults_ag
     pages = (64 << 20) // 4096
     assert faults["retain"] < pages // 20            # the freed block's pages, reused
     assert faults["default"] > pages // 2            # control: a fresh mapping faults its pages in
+
+
+@pytest.mark.parametrize("n", [1, 5, 8192, 20_001])
+def test_channels_last_is_the_stack_of_the_channels_for_any_width_and_precision(n):
+    import drjit as dr
+    import numpy as np
+
+    from fiberlab.backend import arrays, channels_last
+
+    F = arrays("llvm").Float32
+    values = [dr.arange(F, n) * float(c + 1) + 0.25 for c in range(3)] + [F(7.5)]    # one of width 1
+    expect = np.stack([np.broadcast_to(np.asarray(v), (n,)) for v in values], axis=1)
+    got = channels_last(values)
+    assert got.dtype == np.float32 and np.array_equal(got, expect)
+    wide = channels_last(values, np.float64)
+    assert wide.dtype == np.float64 and np.array_equal(wide, expect.astype(np.float64))

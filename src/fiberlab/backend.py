@@ -81,6 +81,29 @@ configure()
 configure_numpy()
 
 
+#: points per block of :func:`channels_last`'s interleave (the block's channels stay in cache)
+_INTERLEAVE_BLOCK = 8192
+
+
+def channels_last(values, dtype=None):
+    """Per-channel Dr.Jit arrays of one width as one NumPy array (width, channels), in ``dtype``
+    (default: the arrays' own precision). The channels are interleaved block by block: stacking
+    whole arrays writes each channel with the stride of a point, 0.2 s for 14 channels of 1.4 M
+    float32 points against 0.06 s in blocks of _INTERLEAVE_BLOCK."""
+    import drjit as dr
+    import numpy as np
+
+    dr.eval(values)
+    arrays = [np.asarray(v, dtype=dtype).ravel() for v in values]
+    n = max(a.size for a in arrays)
+    arrays = [np.broadcast_to(a, (n,)) for a in arrays]
+    out = np.empty((n, len(arrays)), dtype=np.result_type(*arrays))
+    for s in range(0, n, _INTERLEAVE_BLOCK):
+        e = s + _INTERLEAVE_BLOCK
+        np.stack([a[s:e] for a in arrays], axis=1, out=out[s:e])
+    return out
+
+
 def cuda_available() -> bool:
     import drjit as dr
 

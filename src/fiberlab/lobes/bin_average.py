@@ -27,6 +27,7 @@ import numpy as np
 from scipy import sparse
 
 from .. import backend as _backend
+from ..backend import channels_last
 from ..frame import eta_perp
 from ..special import gauss_legendre
 from .azimuthal import attenuation, azimuthal_shift, residual_energy
@@ -144,7 +145,7 @@ def azimuthal_columns(orders: Sequence[tuple[int, float, np.ndarray | None]], th
     dr.eval(lazy)
     by_sigma: dict[float, list] = {}
     for (A, shift), (p, v_n, factor) in zip(lazy, orders):
-        weights = np.stack([np.asarray(a, dtype=np.float64) for a in A], axis=1) * (0.5 * wq)[:, None]
+        weights = channels_last(A, np.float64) * (0.5 * wq)[:, None]
         if factor is not None:
             weights = weights * np.repeat(np.asarray(factor, dtype=np.float64), n_nodes)[:, None]
         centres = np.asarray(shift, dtype=np.float64)

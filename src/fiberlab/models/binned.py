@@ -40,6 +40,7 @@ import drjit as dr
 import numpy as np
 from scipy import sparse
 
+from ..backend import channels_last
 from ..grid import LOBES, LatLong
 from ..lobes.azimuthal import azimuthal_variance, smooth_reflection_azimuth
 from ..lobes.bin_average import azimuthal_columns, tail_energy_rows
@@ -166,9 +167,7 @@ class _Factors:
         # TT, TRT: N_p on the sub-grid (channels last)
         for p in (1, 2):
             if p in tabulated:
-                vals = table.orders_at([p], PH, cos_d)[p]
-                dr.eval(vals)
-                arr = np.stack([np.asarray(v, dtype=real) for v in vals], axis=1).reshape(n_r, n_c, n_mu)
+                arr = channels_last(table.orders_at([p], PH, cos_d)[p], real).reshape(n_r, n_c, n_mu)
             else:
                 arr = azimuthal_columns([(p, azimuthal_variance(p, f.beta), None)], theta_d, n_c, f.eta, mus,
                                         model.n_nodes).astype(real)
