@@ -43,7 +43,7 @@ def _with_total_profile(prof: np.ndarray) -> np.ndarray:
 
 def longitudinal_profile(S: np.ndarray, grid: LatLong) -> np.ndarray:
     """Power per θo row, Σ_φ S dΩ: (..., theta, phi) → (..., theta)."""
-    return (S * grid.solid_angle[:, None]).sum(axis=-1)
+    return np.einsum("...tp,t->...t", S, grid.solid_angle)
 
 
 def profile_peak(profile: np.ndarray, theta: np.ndarray) -> np.ndarray:

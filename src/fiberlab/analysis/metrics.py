@@ -76,8 +76,10 @@ IMAGE_PATHS = ("bins", "points")
 
 def _image(model, theta_i: float, res, k: int, images: str = "bins") -> np.ndarray:
     make = model.image_bins if images == "bins" else model.image
-    img = make(theta_i, resolution=res, supersample=k)
-    return img["S"].sel(lobe=list(LOBES)).transpose("mu_a", "lobe", "theta_o", "phi").values
+    S = make(theta_i, resolution=res, supersample=k)["S"]
+    if list(S.lobe.values) != list(LOBES):             # (the models' images are in LOBES order: no copy)
+        S = S.sel(lobe=list(LOBES))
+    return S.transpose("mu_a", "lobe", "theta_o", "phi").values
 
 
 def model_images(sim: xr.Dataset, models: Sequence[str] = MODELS, supersample: int | None = None,

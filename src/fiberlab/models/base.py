@@ -171,8 +171,7 @@ class FiberModel:
             {"S": (("lobe", "mu_a", "theta_o", "phi"), S)},
             coords={"lobe": list(LOBES), "mu_a": list(self.fiber.mu_a), **g.coords()},
         )
-        w = g.solid_angle[None, None, :, None]
-        ds["energy"] = (("lobe", "mu_a"), (S * w).sum(axis=(2, 3)))
+        ds["energy"] = (("lobe", "mu_a"), np.einsum("lmtp,t->lm", S, g.solid_angle))
         ds.attrs.update(model=self.name, eta=self.fiber.eta, beta=self.fiber.beta, alpha=self.fiber.alpha,
                         theta_i=float(theta_i), **self.describe())
         return ds

@@ -121,8 +121,9 @@ def _row_block_mean(m: np.ndarray, N_cols: np.ndarray, g: LatLong, k: int) -> np
 
 
 def _column_sums(N: np.ndarray, g: LatLong, k: int) -> np.ndarray:
-    """N (rows, cols, channels) summed over each bin's k sub-columns: (rows, n_phi, channels)."""
-    return N.reshape(N.shape[0], g.n_phi, k, N.shape[-1]).sum(axis=2)
+    """N (rows, cols, channels) summed over each bin's k sub-columns: (rows, n_phi, channels). (An
+    einsum: twice as fast as ndarray.sum over the middle axis.)"""
+    return np.einsum("rbjc->rbc", N.reshape(N.shape[0], g.n_phi, k, N.shape[-1]))
 
 
 class _Factors:
