@@ -4,13 +4,13 @@ over a fixed rule (h_k, w_k), evaluated for many points without one kernel per n
 Two layouts, chosen by :func:`node_chunk`:
 
 * all points share one theta_i (a model's image, a pdf at one incidence): whatever depends on
-  (theta_i, h) only is tabulated once over the nodes, then gathered in unrolled groups of UNROLL
-  nodes (:func:`sum_over_tabulated_nodes`; one cached kernel per group);
+  (theta_i, h) only is tabulated once over the nodes (padded to a multiple of UNROLL), then
+  gathered node by node in one symbolic loop (:func:`sum_over_tabulated_nodes`);
 * otherwise lanes = point x node in blocks of at most LANES lanes (:func:`node_blocks`), each block
   reduced with ``dr.block_sum`` by the caller.
 
-The node offsets are opaque, so that every group or block traces the same kernel (compiled once).
-Padded nodes (the rule rounded up to a whole number of groups) carry weight 0.
+The node offsets and counts are opaque, so that every block and every rule traces the same kernel
+(compiled once). Padded nodes (the rule rounded up to a whole number of groups) carry weight 0.
 """
 from __future__ import annotations
 
@@ -70,16 +70,23 @@ def node_blocks(Float, H, W, theta_i, phi, n: int, chunk: int):
 def sum_over_tabulated_nodes(Float, weights, shifts, phi, density, also_eval=()) -> list:
     """[[sum_k weights[p][c][k] density(phi, shifts[p][k]) per c] per p] at the points phi, for
     node tables ``weights`` (per order p and channel c) and ``shifts`` (per order), padded to a
-    multiple of UNROLL nodes; ``also_eval``: arrays the caller wants evaluated with the sums."""
+    multiple of UNROLL nodes; ``also_eval``: arrays the caller wants evaluated with the sums.
+
+    One kernel: a symbolic loop over the nodes (traced once, whatever the node count: small beta
+    needs thousands of nodes, and tracing the sum group by group cost more than evaluating it),
+    the nodes added in order as before."""
     UInt = dr.uint32_array_t(Float)
     n = dr.width(phi)
     acc = [[dr.zeros(Float, n) for _ in row] for row in weights]
-    for k0 in range(0, dr.width(shifts[0]), UNROLL):
-        base = dr.opaque(UInt, k0)
-        for j in range(UNROLL):
-            idx = base + j
-            for p, row in enumerate(weights):
-                N = density(phi, dr.gather(Float, shifts[p], idx))
-                acc[p] = [s + dr.gather(Float, w, idx) * N for w, s in zip(row, acc[p])]
-        dr.eval(acc, *also_eval)
+
+    def body(k, acc):
+        for p, row in enumerate(weights):
+            N = density(phi, dr.gather(Float, shifts[p], k))
+            acc[p] = [s + dr.gather(Float, w, k) * N for w, s in zip(row, acc[p])]
+        return k + 1, acc
+
+    count = dr.opaque(UInt, dr.width(shifts[0]))
+    _, acc = dr.while_loop((dr.zeros(UInt, n), acc), lambda k, acc: k < count, body,
+                           label="fiberlab.quadrature.sum_over_tabulated_nodes")
+    dr.eval(acc, *also_eval)
     return acc
