@@ -105,6 +105,25 @@ def test_weighted_sums_are_the_sums_of_the_lookups(interpolation):
     assert np.abs(wrong - one[0]).max() > 1e-3 * np.abs(wrong).max()
 
 
+@pytest.mark.parametrize("weighted", [False, True])
+def test_grid_sum_is_the_pointwise_quadrature_bit_for_bit(weighted):
+    """The tables' build (azimuthal_scattering_grid: per-(row, node) attenuation, one loop over the
+    nodes) gives exactly the numbers of azimuthal_scattering_sum at every grid point, for the
+    attenuation weights and for given node weights (the sampler's pdf table)."""
+    from fiberlab.lobes.azimuthal import azimuthal_scattering_grid, azimuthal_scattering_sum
+
+    phi = np.linspace(0.0, math.pi, 37)
+    theta_d = np.arccos(np.linspace(0.02, 1.0, 11))
+    mus = [0.0, 0.7, 3.0]
+    terms = [(1, 0.002, None), (2, 0.03, None), (5, 4.0, None)]          # images and Fourier branches
+    nw = np.random.default_rng(3).random((len(mus), 20, 5)) if weighted else None
+    T, P = np.meshgrid(theta_d, phi, indexing="ij")
+    point = azimuthal_scattering_sum(terms, Float64(P.ravel()), Float64(T.ravel()), 1.55, mus, 20, nw)
+    grid = azimuthal_scattering_grid(terms, Float64(phi), Float64(theta_d), 1.55, mus, 20, nw)
+    for a, b in zip(point, grid):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_tail_matches_residual_energy():
     m = DEon2011(fl.Fiber(eta=1.55, beta=0.1, mu_a=MU))
     td = np.linspace(0.0, 1.5, 301)

@@ -5,8 +5,10 @@ over h (70 nodes) per evaluation. For one material (eta, the v_N of each order, 
 count) N_p depends on phi and theta_d only, so it can be computed once on a grid and interpolated:
 the idea of Tungsten's ``PrecomputedAzimuthalLobe`` (64 x 64 over phi x cos theta_d, bilinear).
 The table values ARE the quadrature: :func:`~fiberlab.lobes.azimuthal.azimuthal_scattering_sum`
-(orders p >= 1) and :func:`~fiberlab.lobes.azimuthal.residual_energy` (the closed-form tail, a
-function of theta_d only) evaluated in float64 with the same n_nodes; there is no second formula.
+(orders p >= 1; on the table's grid by :func:`~fiberlab.lobes.azimuthal.azimuthal_scattering_grid`,
+the same numbers bit for bit) and :func:`~fiberlab.lobes.azimuthal.residual_energy` (the
+closed-form tail, a function of theta_d only) evaluated in float64 with the same n_nodes; there is
+no second formula.
 
 Layout and interpolation
 ------------------------
@@ -40,7 +42,7 @@ Resolution rule (:func:`grid_size`; sigma_p = sqrt(v_N): beta/sqrt 2 for TT, sqr
 
 Orders above P_SAT = 5 get the rows of order 5 (each carries a few % of the rest lobe or less).
 Orders are tabulated from p = 1 upward while their full-resolution grids fit in MAX_CELLS cells per
-channel (build time ~0.5 s per million cells on 2 cores) and N_PHI_MAX / N_COS_MAX; the orders
+channel (build time ~0.05 s per million cells, all channels, on one core) and N_PHI_MAX / N_COS_MAX; the orders
 that do not fit (:attr:`AzimuthalTable.quadrature_orders`: only for small beta) are left to the
 models' h-quadrature, so a table never degrades the accuracy -- it only stops speeding things up.
 
@@ -76,7 +78,7 @@ from scipy import sparse
 from .. import backend as _backend
 from ..frame import wrap_pi
 from ..special import TINY_DENOMINATOR, TINY_FLOAT64
-from .azimuthal import azimuthal_scattering_sum, residual_energy
+from .azimuthal import azimuthal_scattering_grid, azimuthal_scattering_sum, residual_energy
 from .tables import TableCache, pack_float32_pairs, unpack_float32_pair
 
 __all__ = ["AzimuthalTable", "get_table", "grid_size", "table_errors", "K_PHI", "K_COS", "P_SAT",
@@ -181,9 +183,8 @@ class AzimuthalTable:
             n_phi, n_cos = grids[p]
             x = np.linspace(0.0, math.pi, n_phi)
             c = _cos_of_row(np.linspace(0.0, 1.0, n_cos))
-            C, X = np.meshgrid(c, x, indexing="ij")
-            vals = azimuthal_scattering_sum([(p, v, None)], F64(X.ravel()), F64(np.arccos(C.ravel())),
-                                            self.eta, list(self.mu_a), self.n_nodes, self.node_weights)
+            vals = azimuthal_scattering_grid([(p, v, None)], F64(x), F64(np.arccos(c)), self.eta, list(self.mu_a),
+                                             self.n_nodes, self.node_weights)
             for ch in range(len(self.mu_a)):
                 a = np.asarray(vals[ch], dtype=np.float64).reshape(n_cos, n_phi)
                 # ghost rows (s = -ds and 1 + ds) by quadratic extrapolation, for Catmull-Rom
