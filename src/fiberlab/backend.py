@@ -81,27 +81,36 @@ configure()
 configure_numpy()
 
 
-#: points per block of :func:`channels_last`'s interleave (the block's channels stay in cache)
+#: points per block of :func:`interleave` (a block's channels stay in cache)
 _INTERLEAVE_BLOCK = 8192
 
 
-def channels_last(values, dtype=None):
-    """Per-channel Dr.Jit arrays of one width as one NumPy array (width, channels), in ``dtype``
-    (default: the arrays' own precision). The channels are interleaved block by block: stacking
-    whole arrays writes each channel with the stride of a point, 0.2 s for 14 channels of 1.4 M
-    float32 points against 0.06 s in blocks of _INTERLEAVE_BLOCK."""
-    import drjit as dr
+def interleave(arrays, out=None):
+    """Equal-length NumPy arrays (or ones that broadcast to the longest) as the columns of one
+    array (n, channels), written into ``out`` if given. Block by block: stacking whole arrays
+    writes each channel with the stride of a point, 0.2 s for 14 channels of 1.4 M float32 points
+    against 0.06 s in blocks of _INTERLEAVE_BLOCK."""
     import numpy as np
 
-    dr.eval(values)
-    arrays = [np.asarray(v, dtype=dtype).ravel() for v in values]
+    arrays = [np.asarray(a).ravel() for a in arrays]
     n = max(a.size for a in arrays)
     arrays = [np.broadcast_to(a, (n,)) for a in arrays]
-    out = np.empty((n, len(arrays)), dtype=np.result_type(*arrays))
+    if out is None:
+        out = np.empty((n, len(arrays)), dtype=np.result_type(*arrays))
     for s in range(0, n, _INTERLEAVE_BLOCK):
         e = s + _INTERLEAVE_BLOCK
         np.stack([a[s:e] for a in arrays], axis=1, out=out[s:e])
     return out
+
+
+def channels_last(values, dtype=None):
+    """Per-channel Dr.Jit arrays of one width as one NumPy array (width, channels), in ``dtype``
+    (default: the arrays' own precision), by :func:`interleave`."""
+    import drjit as dr
+    import numpy as np
+
+    dr.eval(values)
+    return interleave([np.asarray(v, dtype=dtype) for v in values])
 
 
 def cuda_available() -> bool:

@@ -76,6 +76,7 @@ import numpy as np
 from scipy import sparse
 
 from .. import backend as _backend
+from ..backend import interleave
 from ..frame import wrap_pi
 from ..special import TINY_DENOMINATOR, TINY_FLOAT64
 from .azimuthal import azimuthal_scattering_grid, azimuthal_scattering_sum, residual_energy
@@ -248,21 +249,20 @@ class AzimuthalTable:
             if key not in self._arrays:
                 single = dr.type_v(Float) == dr.VarType.Float32
                 n_mu = len(self.mu_a)
-                words, offsets, offset = [], {}, 0
+                offsets, offset = {}, 0
                 for i, p in enumerate(self.orders):
+                    rows, cols = self._blocks[i * n_mu].shape
                     offsets[p] = offset
+                    offset += rows * (cols - 1 if single else cols) * n_mu
+                dtype = np.uint64 if single else np.float64
+                words = np.empty(offset, dtype=dtype) if offset else np.zeros(1, dtype=dtype)
+                for i, p in enumerate(self.orders):     # the channels interleaved in place, order by order
                     blocks = self._blocks[i * n_mu:(i + 1) * n_mu]
                     if single:
-                        w = np.stack([pack_float32_pairs(b[:, :-1], b[:, 1:]) for b in blocks], axis=-1).ravel()
-                    else:
-                        w = np.stack(blocks, axis=-1).ravel()
-                    words.append(w)
-                    offset += w.size
-                if single:
-                    Store = dr.uint64_array_t(Float)
-                    data = Store(np.concatenate(words) if words else np.zeros(1, np.uint64))
-                else:
-                    data = Float(np.concatenate(words) if words else np.zeros(1))
+                        blocks = [pack_float32_pairs(b[:, :-1], b[:, 1:]) for b in blocks]
+                    size = blocks[0].size * n_mu
+                    interleave(blocks, out=words[offsets[p]:offsets[p] + size].reshape(-1, n_mu))
+                data = (dr.uint64_array_t(Float) if single else Float)(words)
                 tail = None
                 if self.tail64 is not None:
                     if single:
@@ -425,8 +425,13 @@ def table_errors(table: AzimuthalTable, orders: Sequence[int], theta_d, oversamp
     return {"l1": np.array(l1), "max": np.array(mx), "energy": np.array(en)}
 
 
-#: the tables of recent materials (:func:`get_table`)
-_CACHE = TableCache(16)
+#: materials whose tables are kept for the next model of the same material (:func:`get_table`). A
+#: model keeps its own table alive, so the cache only serves the next construction; a suite worker
+#: visits the materials one after another. A table of small beta holds ~5e7 values: five such
+#: materials grew a process by ~0.5 GB each (0.8 -> 2.7 GB), so that sixteen kept would hold ~8 GB
+#: per worker, and every new table faulted in fresh pages (seconds of system time here).
+TABLES_KEPT = 4
+_CACHE = TableCache(TABLES_KEPT)
 
 
 def get_table(eta, terms, mu_a, n_nodes=70, tail_order=None, resolution=None, interpolation=None,

@@ -387,7 +387,8 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     apart (each worker builds it once per material and reuses it for that material's 55 traces).
     A fiber's first trace also compiles that fiber's kernels and fills its per-fiber state
     (fiberlab2026's energy nodes, ...), and the material's first fiber the material's state (the
-    table's device copy, ...): timed as the warm-up call's CPU time less the same call repeated, for
+    table's device copy, ...): timed as the warm-up call's CPU time less that of the next call, at
+    another incidence (a repeat of the same call would reuse the per-incidence factors), for
     the sampled fiber ("first": the material's first fiber) and then for a second fiber of the same
     material, another alpha ("fiber"). Extrapolation: per (eta, beta) the sampled trace's time x 55
     traces, plus per worker one table build per material, plus the first traces: the suite gives
@@ -427,11 +428,14 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
             # compile the kernels of this (eta, beta, alpha) at another theta_i, as the suite's worker
             # has done for the material's earlier traces (on the same grid: some kernels hold its sizes)
             k = supersample_for(fib, sim.sizes["theta_o"])
-            warm = simulate(fib, 0.5 * theta_i + 0.3, rays=20_000, seed=2, mu_a=PAPER_MU_A)
-            t_first[key] = _first_call_cost(lambda: model_metrics(warm, supersample=k))
-            other = simulate(Fiber(eta=eta, beta=beta, alpha=deg(-alpha if alpha else 2.0)), 0.5 * theta_i + 0.3,
-                             rays=20_000, seed=2, mu_a=PAPER_MU_A)
-            t_fiber[key] = _first_call_cost(lambda: model_metrics(other, supersample=k))
+            theta_w = 0.5 * theta_i + 0.3                      # incidences outside the sample (-theta_w too)
+            warm, next_ = (simulate(fib, t, rays=20_000, seed=2, mu_a=PAPER_MU_A) for t in (theta_w, -theta_w))
+            t_first[key] = _first_call_cost(lambda: model_metrics(warm, supersample=k),
+                                            lambda: model_metrics(next_, supersample=k))
+            other = Fiber(eta=eta, beta=beta, alpha=deg(-alpha if alpha else 2.0))
+            warm_o, next_o = (simulate(other, t, rays=20_000, seed=2, mu_a=PAPER_MU_A) for t in (theta_w, -theta_w))
+            t_fiber[key] = _first_call_cost(lambda: model_metrics(warm_o, supersample=k),
+                                            lambda: model_metrics(next_o, supersample=k))
             if ref:
                 model_metrics(warm, point_models, supersample=k, images="points")
             seconds = {}
@@ -473,10 +477,12 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
             "grid_simulation_minutes": sims_s / 60, "ratio": ratio, "workers": workers}
 
 
-def _first_call_cost(call) -> float:
-    """CPU seconds of ``call`` beyond those of calling it again at once (what its first call builds)."""
+def _first_call_cost(call, next_call) -> float:
+    """CPU seconds of ``call`` beyond those of ``next_call`` made right after it, the same work on
+    the next input (what the first call builds; not a repeat of ``call``, which per-input caches
+    would make cheaper than the next trace)."""
     first = _best_of_with_cpu(call, 1)[1]
-    return max(0.0, first - _best_of_with_cpu(call, 1)[1])
+    return max(0.0, first - _best_of_with_cpu(next_call, 1)[1])
 
 
 #: the materials of ``bench table``: ``bench eval``'s default hair (tilted, rough: the typical case) and
