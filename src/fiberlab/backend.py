@@ -1,4 +1,5 @@
-"""Choosing and checking the Dr.Jit backend, and the settings native libraries read at import.
+"""Choosing and checking the Dr.Jit backend, the settings native libraries read at import, and
+handing per-channel arrays from Dr.Jit to NumPy (:func:`channels_last`).
 
 Dr.Jit's LLVM backend loads a shared libLLVM at run time. Debian 12 preinstalls libLLVM 15/16,
 which abort the whole process (``Cannot select ... fminimum``) on kernels that use min/max; libLLVM
