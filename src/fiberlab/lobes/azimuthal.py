@@ -195,14 +195,17 @@ def _incidence_terms(theta_d, eta):
     return eta_perp(eta, theta_d), dr.cos(theta_d), dr.rsqrt(dr.maximum(1.0 - sin_tt * sin_tt, _COS2_THETA_T_MIN))
 
 
+def _node_angles(h, eta_p):
+    """(gamma_i, gamma_t, cos gamma_t) at offset h: the angles of the shift and the chord's cosine."""
+    sin_gt = dr.clip(h / eta_p, -1.0, 1.0)
+    return dr.asin(h), dr.asin(sin_gt), dr.sqrt(dr.maximum(1.0 - sin_gt * sin_gt, 0.0))
+
+
 def _node_terms(h, k, incidence, eta, mus, p_max, node_weights, jt):
     """(A[c][p - 1] for p = 1..p_max, gamma_i, gamma_t) at the k-th node h: the attenuation of every
     order and channel (or the given ``node_weights``) and the angles of the shift."""
     eta_p, cos_d, inv_cos_tt = incidence
-    sin_gt = dr.clip(h / eta_p, -1.0, 1.0)
-    cos_gt = dr.sqrt(dr.maximum(1.0 - sin_gt * sin_gt, 0.0))
-    g_t = dr.asin(sin_gt)
-    g_i = dr.asin(h)
+    g_i, g_t, cos_gt = _node_angles(h, eta_p)
     if node_weights is None:
         F = _fresnel_from_cos(cos_d, h, eta)
         chord = 2.0 * cos_gt * inv_cos_tt                 # internal_path_length at this node
@@ -276,8 +279,10 @@ def azimuthal_scattering_grid(terms, phi, theta_d, eta, mu_a=0.0, n_nodes: int =
     rn_row, rn_node = rn // n_nodes, rn % n_nodes
     h = dr.gather(jt, jt(x), rn_node)
     incidence = _incidence_terms(dr.gather(jt, theta_d, rn_row), eta)
-    A, g_i, g_t = _node_terms(h, 0, incidence, eta, mus, p_max, None, jt)
-    if node_weights is not None:                          # the given weights, per (channel, node, order)
+    if node_weights is None:
+        A, g_i, g_t = _node_terms(h, None, incidence, eta, mus, p_max, None, jt)
+    else:                                                 # the given weights, per (channel, node, order)
+        g_i, g_t, _ = _node_angles(h, incidence[0])
         A = [[dr.gather(jt, jt(node_weights[c, :, p - 1]), rn_node) for p in range(1, p_max + 1)]
              for c in range(len(mus))]
     shifts = {p: _shift_from_angles(p, g_i, g_t) for p, _, _ in terms}

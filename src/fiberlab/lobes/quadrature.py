@@ -22,7 +22,7 @@ __all__ = ["LANES", "UNROLL", "shares_one_value", "broadcast", "node_chunk", "pa
 
 #: lanes (points x nodes) per kernel when the points do not share theta_i
 LANES = 1 << 20
-#: nodes unrolled per kernel when they do
+#: the tabulated rule of points that share theta_i is padded to a multiple of this many nodes
 UNROLL = 8
 
 
