@@ -27,9 +27,12 @@ Layout and interpolation
 * Both interpolations are linear in the table values, so a weighted sum of many lookups (a bin
   average of the suite's images) is the table contracted with the summed interpolation weights
   (:meth:`AzimuthalTable.weighted_sums`, float64, sparse weights), without a lookup per point.
-* float32 tables store each row as uint64 words holding the nodes (j, j + 1): one 64-bit gather per
-  phi pair (a lookup of 3 channels x 7 orders is ~40 % of an evaluation; 64-bit gathers cut it by
-  ~25 %).
+* The device copy holds the plain values (float32 or float64), the channels of a node side by
+  side: a lookup's channels share a cache line. Storing each float32 row as 64-bit words of the
+  nodes (j, j + 1), one gather per phi pair, doubles the footprint; at the sizes of real tables
+  (0.14-0.4 M values for RGB, more with the sampler's per-level table beside them) that costs more
+  in cache misses than the gathers it saves: eval and sample of nonsep ran 9-13 % faster with plain
+  values (docs/benchmarks.md).
 
 Resolution rule (:func:`grid_size`; sigma_p = sqrt(v_N): beta/sqrt 2 for TT, sqrt 2 beta above)
 ----------------------------------------------------------------------------------------------------
@@ -80,7 +83,7 @@ from ..backend import interleave
 from ..frame import wrap_pi
 from ..special import TINY_DENOMINATOR, TINY_FLOAT64
 from .azimuthal import azimuthal_scattering_grid, azimuthal_scattering_sum, residual_energy
-from .tables import TableCache, pack_float32_pairs, unpack_float32_pair
+from .tables import TableCache
 
 __all__ = ["AzimuthalTable", "get_table", "grid_size", "table_errors", "K_PHI", "K_COS", "P_SAT",
            "MAX_CELLS"]
@@ -237,41 +240,29 @@ class AzimuthalTable:
 
     # -- lookup ------------------------------------------------------------------------------------
     def _device(self, Float):
-        """(table, tail, packed, offsets) as Dr.Jit arrays for ``Float`` (converted once per type).
+        """(table, tail, offsets) as Dr.Jit arrays for ``Float`` (converted once per type).
 
         Each order's block holds the channels of one node side by side (index (row * n + j) *
-        n_channels + channel), so that the channels of a lookup read neighbouring words (one cache
-        line instead of one per channel). float32: word j of a row holds the float32 bits of the
-        nodes j (low half) and j + 1 (high half), so that one 64-bit gather fetches both phi
-        neighbours, and the tail stores its rows k, k + 1 the same way; float64: the plain values."""
+        n_channels + channel), so that the channels of a lookup read neighbouring values (one cache
+        line instead of one per channel); ``offsets[p]`` is where order p's block starts."""
         key = Float
         with self._lock:
             if key not in self._arrays:
-                single = dr.type_v(Float) == dr.VarType.Float32
+                dtype = np.float32 if dr.type_v(Float) == dr.VarType.Float32 else np.float64
                 n_mu = len(self.mu_a)
                 offsets, offset = {}, 0
                 for i, p in enumerate(self.orders):
-                    rows, cols = self._blocks[i * n_mu].shape
                     offsets[p] = offset
-                    offset += rows * (cols - 1 if single else cols) * n_mu
-                dtype = np.uint64 if single else np.float64
-                words = np.empty(offset, dtype=dtype) if offset else np.zeros(1, dtype=dtype)
+                    offset += self._blocks[i * n_mu].size * n_mu
+                values = np.empty(offset, dtype=dtype) if offset else np.zeros(1, dtype=dtype)
                 for i, p in enumerate(self.orders):     # the channels interleaved in place, order by order
                     blocks = self._blocks[i * n_mu:(i + 1) * n_mu]
-                    if single:
-                        blocks = [pack_float32_pairs(b[:, :-1], b[:, 1:]) for b in blocks]
                     size = blocks[0].size * n_mu
-                    interleave(blocks, out=words[offsets[p]:offsets[p] + size].reshape(-1, n_mu))
-                data = (dr.uint64_array_t(Float) if single else Float)(words)
-                tail = None
-                if self.tail64 is not None:
-                    if single:
-                        t = self.tail64.reshape(n_mu, N_TAIL)
-                        tail = dr.uint64_array_t(Float)(pack_float32_pairs(t[:, :-1], t[:, 1:]).ravel())
-                    else:
-                        tail = Float(self.tail64)
+                    interleave(blocks, out=values[offsets[p]:offsets[p] + size].reshape(-1, n_mu))
+                data = Float(values)
+                tail = None if self.tail64 is None else Float(self.tail64.astype(dtype))
                 dr.eval(data, tail)
-                self._arrays[key] = (data, tail, single, offsets)
+                self._arrays[key] = (data, tail, offsets)
             return self._arrays[key]
 
     def orders_at(self, orders: Sequence[int], phi, cos_d, channel=None) -> dict[int, list]:
@@ -281,8 +272,7 @@ class AzimuthalTable:
         {p: [value]}."""
         Float = type(phi)
         UInt = dr.uint32_array_t(Float)
-        data, _, packed, offsets = self._device(Float)
-        Store = dr.uint64_array_t(Float) if packed else None
+        data, _, offsets = self._device(Float)
         n_mu = len(self.mu_a)
         cubic = self.interpolation == "cubic"
         x = dr.abs(wrap_pi(phi))
@@ -305,18 +295,15 @@ class AzimuthalTable:
                 # linear rows k, k+1 = stored k+1, k+2
                 cache_row[n_cos] = (UInt(k), _catmull_rom(f)) if cubic else (UInt(k) + 1, (1.0 - f, f))
             k, w = cache_row[n_cos]
-            row = (n_phi - 1 if packed else n_phi) * n_mu
+            row = n_phi * n_mu
             base = k * row + j * n_mu
             chans = []
             for ch in (range(n_mu) if channel is None else (None,)):
                 idx = base + (offsets[p] + (channel if ch is None else ch))
                 acc = 0.0
                 for m in range(len(w)):
-                    if packed:
-                        a, b = unpack_float32_pair(Float, dr.gather(Store, data, idx + m * row))
-                    else:
-                        a = dr.gather(Float, data, idx + m * row)
-                        b = dr.gather(Float, data, idx + (m * row + n_mu))
+                    a = dr.gather(Float, data, idx + m * row)
+                    b = dr.gather(Float, data, idx + (m * row + n_mu))
                     acc = acc + w[m] * dr.fma(fu, b - a, a)
                 chans.append(dr.maximum(acc, 0.0))
             out[p] = chans
@@ -379,18 +366,15 @@ class AzimuthalTable:
             raise ValueError("this table has no tail")
         Float = type(cos_d)
         UInt = dr.uint32_array_t(Float)
-        _, tail, packed, _ = self._device(Float)
+        _, tail, _ = self._device(Float)
         t = dr.clip(cos_d, 0.0, 1.0) * (N_TAIL - 1.0)
         k = dr.clip(dr.floor(t), 0.0, N_TAIL - 2.0)
         f = t - k
         k = UInt(k)
         out = []
         for ch in range(len(self.mu_a)):
-            if packed:
-                a, b = unpack_float32_pair(Float, dr.gather(dr.uint64_array_t(Float), tail, k + ch * (N_TAIL - 1)))
-            else:
-                a = dr.gather(Float, tail, k + ch * N_TAIL)
-                b = dr.gather(Float, tail, k + (ch * N_TAIL + 1))
+            a = dr.gather(Float, tail, k + ch * N_TAIL)
+            b = dr.gather(Float, tail, k + (ch * N_TAIL + 1))
             out.append(dr.maximum(dr.fma(f, b - a, a), 0.0))
         return out
 
