@@ -34,23 +34,50 @@ def _best_of_with_cpu(fn, repeats: int) -> tuple[float, float]:
 
 
 def bench_simulate(rays: int, out, repeats: int = 3) -> dict:
-    """fiberlab.simulate vs the same physics traced by Mitsuba 3 (cylinder + roughdielectric)."""
+    """fiberlab.simulate vs the same physics traced by Mitsuba 3 (cylinder + roughdielectric).
+
+    Both sides get the same protocol: a small call (kernel compilation), then two full-size calls
+    (warm-up), then ``repeats`` timed calls, alternating fiberlab and Mitsuba, best of each. The
+    first full-size call is reported on its own: it faults in the memory that later calls find in
+    Dr.Jit's allocation cache (docs/benchmarks.md: on these VMs a first touch costs seconds of
+    system time), which a long run such as the suite pays once per worker."""
+    import resource
+
     from ..fiber import Fiber, deg
     from ..simulator import simulate
     from .mitsuba_peer import trace_with_mitsuba
 
     fib = Fiber(eta=1.55, beta=0.1, alpha=deg(-2), mu_a=PAPER_MU_A)
-    simulate(fib, 0.5, rays=min(rays, 1 << 20), seed=1)                       # compile + warm up
-    t_fl, c_fl = _best_of_with_cpu(lambda: simulate(fib, 0.5, rays=rays, seed=2), repeats)
-    # Mitsuba's roughdielectric has no scale tilt: the peer runs alpha = 0 (same cost per bounce)
-    trace_with_mitsuba(0.5, 1.55, 0.1, rays=min(rays, 1 << 20), mu_a=PAPER_MU_A, seed=1, max_depth=1024)
-    t_mi, c_mi = _best_of_with_cpu(
-        lambda: trace_with_mitsuba(0.5, 1.55, 0.1, rays=rays, mu_a=PAPER_MU_A, seed=2, max_depth=1024), repeats)
+
+    def ours(seed):
+        simulate(fib, 0.5, rays=rays, seed=seed)
+
+    def peer(seed):
+        # Mitsuba's roughdielectric has no scale tilt: the peer runs alpha = 0 (same cost per bounce)
+        trace_with_mitsuba(0.5, 1.55, 0.1, rays=rays, mu_a=PAPER_MU_A, seed=seed, max_depth=1024)
+
+    simulate(fib, 0.5, rays=min(rays, 1 << 16), seed=1)                       # compile
+    trace_with_mitsuba(0.5, 1.55, 0.1, rays=min(rays, 1 << 16), mu_a=PAPER_MU_A, seed=1, max_depth=1024)
+    r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+    ours(1)
+    cold, r1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF)
+    cold_sys = r1.ru_stime - r0.ru_stime
+    ours(1)
+    peer(1)
+    peer(1)
+    t_fl = c_fl = t_mi = c_mi = float("inf")
+    for k in range(repeats):
+        w, c = _best_of_with_cpu(lambda: ours(2 + k), 1)
+        t_fl, c_fl = min(t_fl, w), min(c_fl, c)
+        w, c = _best_of_with_cpu(lambda: peer(2 + k), 1)
+        t_mi, c_mi = min(t_mi, w), min(c_mi, c)
     r_fl, r_mi = rays / t_fl, rays / t_mi
     prof = profile_simulate(fib, 0.5, min(rays, 1 << 23))
     _print(out, "simulate  where the time goes, one batch of {rays} paths (kernel times; host = wall - kernels): "
                 "trace {trace:.0f} ms (pass 1: {pass1:.0f}, later passes: {later:.0f}), tally {tally:.0f} ms "
                 "(kernels {tally_kernels:.0f}), results {results:.0f} ms".format(**prof))
+    _print(out, f"simulate  first full-size call in this process: {cold:.2f} s ({rays / cold / 1e6:.2f} M paths/s), "
+                f"{cold_sys:.2f} s of it system time (memory faulted in; later calls reuse it)")
     _print(out, f"simulate  fiberlab (θi=0.5, β=0.1, α=-2°, 14 μa): {r_fl / 1e6:7.2f} M paths/s   "
               f"mitsuba cylinder+roughdielectric: {r_mi / 1e6:7.2f} M paths/s   ratio {r_fl / r_mi:.2f}")
     _print(out, f"simulate  CPU seconds per {rays} paths (all threads, best of {repeats}): fiberlab {c_fl:.3f} s   "
@@ -60,7 +87,7 @@ def bench_simulate(rays: int, out, repeats: int = 3) -> dict:
               f"{grid_s / 60:.1f} min fiberlab vs {PAPER_GRID_TRACES * PAPER_RAYS / r_mi / 60:.1f} min mitsuba   "
               f"ratio {r_fl / r_mi:.2f}")
     return {"fiberlab_paths_per_s": r_fl, "mitsuba_paths_per_s": r_mi, "paper_grid_minutes": grid_s / 60,
-            "fiberlab_cpu_s": c_fl, "mitsuba_cpu_s": c_mi}
+            "fiberlab_cpu_s": c_fl, "mitsuba_cpu_s": c_mi, "first_call_s": cold, "first_call_system_s": cold_sys}
 
 
 def profile_simulate(fib, theta_i: float, rays: int, seed: int = 3) -> dict:
@@ -111,6 +138,9 @@ def profile_simulate(fib, theta_i: float, rays: int, seed: int = 3) -> dict:
 #: tilt, eta 1.55, eumelanin 1.3 -> sigma_a = 1.3 (0.419, 0.697, 1.37) per unit radius), the same
 #: numbers for fiberlab (beta = 0.3 Beckmann; chiang2016 with beta_m = beta_n = 0.3 exactly)
 EVAL_MATERIAL = dict(eta=1.55, beta=0.3, alpha_deg=2.0, sigma_a=(0.5447, 0.9061, 1.781))
+#: timings of each side per case in ``bench eval`` / ``bench sample`` (best of): each takes ~0.1 s,
+#: and on this shared VM the best of 3 still moved a ratio by +-10 % between runs
+EVAL_REPEATS = 7
 EVAL_SLOW_PAIRS = 1 << 18      # pairs timed for the h-quadrature paths (~0.1-0.2 M evals/s)
 #: pairs / samples timed for huang2022 (a loop over 256+ quadrature nodes per call: ~10 k evals/s)
 HUANG_PAIRS = 1 << 14
@@ -138,7 +168,7 @@ def eval_directions(n: int, seed: int):
     return w[0].astype(np.float32), w[1].astype(np.float32)
 
 
-def bench_eval(rays: int, out, repeats: int = 3) -> dict:
+def bench_eval(rays: int, out, repeats: int = EVAL_REPEATS) -> dict:
     """model.eval (float32, LLVM) of nonsep, deon2011, chiang2016 vs Mitsuba 3's ``hair`` BSDF eval.
 
     Both sides evaluate the same random direction pairs (>= 2^20; 2^18 for the h-quadrature paths),
@@ -234,7 +264,7 @@ def bench_eval(rays: int, out, repeats: int = 3) -> dict:
     return results
 
 
-def bench_sample(rays: int, out, repeats: int = 3) -> dict:
+def bench_sample(rays: int, out, repeats: int = EVAL_REPEATS) -> dict:
     """model.sample (direction, weight and pdf; float32, LLVM) of each model vs Mitsuba 3's ``hair``
     ``sample`` on the same incident directions and material as ``bench eval``."""
     import numpy as np
