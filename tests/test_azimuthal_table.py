@@ -65,7 +65,7 @@ def test_cubic_and_linear_variants_and_float32_lookups():
         assert table.interpolation == interpolation and not table.quadrature_orders
         for p in (1, 2, 3):
             assert at.table_errors(table, [p], THETA_D)["l1"].max() <= TOL
-        # the float32 table (packed pairs of nodes) reads the same values
+        # the float32 copy of the table reads the same values
         rng = np.random.default_rng(3)
         phi, td = rng.uniform(-7, 7, 20000), rng.uniform(-1.6, 1.6, 20000)
         a = table.orders_at([1, 2, 3], Float(phi), dr.cos(Float(td)))

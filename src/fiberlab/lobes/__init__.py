@@ -10,7 +10,7 @@ tables, the samplers and the plugins.
   2014): cone angles, widths, h(phi) of R and TT.
 * :mod:`.logistic` -- Chiang 2016's trimmed logistic azimuth and its sampler.
 * :mod:`.quadrature` -- batching of integrals over h (many points without one kernel per node).
-* :mod:`.tables` -- the LRU cache of built tables and float32 pair packing.
+* :mod:`.tables` -- the LRU cache of built tables and float32 pair packing (TRT's geometry table).
 
 All functions are written over Dr.Jit arrays (see :mod:`fiberlab.special`).
 """

@@ -1,5 +1,6 @@
 """Storage shared by the tabulated lobes: a small LRU cache of built tables, and float32 pairs
-packed into 64-bit words (two neighbouring table values fetched by one gather)."""
+packed into 64-bit words (two values that are always read together fetched by one gather: nonsep's
+TRT table keeps a node's cone angle and width in one word)."""
 from __future__ import annotations
 
 import threading
@@ -39,8 +40,8 @@ class TableCache:
 
 
 def pack_float32_pairs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """uint64 words holding the float32 bits of ``lo`` (low half) and ``hi`` (high half): two
-    neighbouring table values fetched by one 64-bit gather (read back with :func:`unpack_float32_pair`)."""
+    """uint64 words holding the float32 bits of ``lo`` (low half) and ``hi`` (high half): two table
+    values fetched by one 64-bit gather (read back with :func:`unpack_float32_pair`)."""
     a = np.asarray(lo, dtype=np.float32).view(np.uint32).astype(np.uint64)
     b = np.asarray(hi, dtype=np.float32).view(np.uint32).astype(np.uint64)
     return a | (b << np.uint64(32))
