@@ -342,6 +342,23 @@ def test_h_from_phi_tt_float32():
     assert np.abs(hh - hs).max() < 2e-5
 
 
+@pytest.mark.parametrize("eta", ETAS)
+def test_tt_inverse_is_the_safeguarded_solve(eta, monkeypatch):
+    """TTInverse (a tabulated guess, one or two Newton steps, sin of the result by its Taylor
+    series in the last step) gives h_from_phi_tt's h to 3e-6 in float32 and 1e-9 in float64, on
+    every azimuth (the unreachable ones included) and up to grazing theta_d; the guess alone, without
+    its Newton steps, misses by more (negative control)."""
+    P, TD = np.meshgrid(np.linspace(-math.pi, math.pi, 2001),
+                        np.concatenate([np.linspace(-1.5, 1.5, 61), [-1.5707, 1.5707]]))
+    P, TD = P.ravel(), TD.ravel()
+    ref = np_(nu.h_from_phi_tt(Float64(P), Float64(TD), eta))
+    inv = nu.TTInverse(eta)
+    assert np.abs(np_(inv.h(Float(P), Float(TD))) - ref).max() <= 3e-6
+    assert np.abs(np_(inv.h(Float64(P), Float64(TD))) - ref).max() <= 1e-9
+    monkeypatch.setattr(nu, "TT_NEWTON_STEPS", (0, 0))
+    assert np.abs(np_(inv.h(Float(P), Float(TD))) - ref).max() > 1e-5
+
+
 # --------------------------------------------------------------------------------------------
 # Widths
 # --------------------------------------------------------------------------------------------

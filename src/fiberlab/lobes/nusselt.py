@@ -394,7 +394,11 @@ def _tt_target_and_edge(phi, ep):
 
 def _tt_h_within_edges(gamma, target, edge):
     """h = sin gamma_i, or the nearer end (h = +1, -1) for an azimuth TT cannot reach."""
-    h = dr.sin(gamma)
+    return _tt_edges(dr.sin(gamma), target, edge)
+
+
+def _tt_edges(h, target, edge):
+    """h, or the nearer end (h = +1, -1) for an azimuth TT cannot reach."""
     h = dr.select(target <= edge, 1.0, h)
     return dr.select(target >= 2.0 * math.pi - edge, -1.0, h)
 
@@ -424,7 +428,13 @@ class TTInverse:
     """:func:`h_from_phi_tt` for one eta, solved by TT_NEWTON_STEPS Newton steps in gamma_i from a
     bilinear guess in a table of the exact solve, which converges quadratically from there: the
     same h to |dh| <= 3e-6 in float32 (the 12-step solve's own rounding) and <= 1e-9 in float64, at
-    a fraction of the cost. Same edge rule as h_from_phi_tt."""
+    a fraction of the cost. Same edge rule as h_from_phi_tt.
+
+    h = sin(gamma + d) after the last step d is formed from that step's sin and cos of gamma, which
+    its Phi and derivative already computed, by the Taylor series to d^3: a sine less (2 % of a
+    nonsep evaluation). Where the solve meets its accuracy, the step is below ~3e-3 (one Newton
+    step leaves ~d^2 of error), so the remainder d^4 / 24 is below 4e-12; the result differs from
+    sin(gamma + d) by at most 1 ulp in float32."""
 
     def __init__(self, eta: float, backend: str = "llvm"):
         self.eta = float(eta)
@@ -458,10 +468,14 @@ class TTInverse:
         g10, g11 = dr.gather(Float, table, idx + n_phi), dr.gather(Float, table, idx + (n_phi + 1))
         gamma = dr.lerp(dr.lerp(g00, g01, fu), dr.lerp(g10, g11, fu), fk)
         single = dr.type_v(Float) == dr.VarType.Float32
+        start, step = gamma, 0.0
         for _ in range(TT_NEWTON_STEPS[0 if single else 1]):
             f, df = phi_tt_and_derivative(gamma, ep)
-            gamma = dr.clip(gamma - (f - target) / df, -0.5 * math.pi, 0.5 * math.pi)
-        return _tt_h_within_edges(gamma, target, edge)
+            new = dr.clip(gamma - (f - target) / df, -0.5 * math.pi, 0.5 * math.pi)
+            start, step, gamma = gamma, new - gamma, new
+        s, c = dr.sincos(start)                # phi_tt_and_derivative's (the same operations)
+        h = dr.fma(step, dr.fma(step, dr.fma(step, c * (-1.0 / 6.0), s * -0.5), c), s)
+        return _tt_edges(h, target, edge)
 
 
 # ------------------------------------------------------------------------------------------------
