@@ -432,9 +432,9 @@ class TTInverse:
 
     h = sin(gamma + d) after the last step d is formed from that step's sin and cos of gamma, which
     its Phi and derivative already computed, by the Taylor series to d^3: a sine less (2 % of a
-    nonsep evaluation). Where the solve meets its accuracy, the step is below ~3e-3 (one Newton
-    step leaves ~d^2 of error), so the remainder d^4 / 24 is below 4e-12; the result differs from
-    sin(gamma + d) by at most 1 ulp in float32."""
+    nonsep evaluation). On a dense (phi, theta_d) grid the step stays below 7e-3 (eta 1.165 to 1.55),
+    so the remainder d^4 / 24 is below 1e-10; the result differs from sin(gamma + d) by at most 1
+    ulp in float32 (tests/test_nusselt.py holds TTInverse to the safeguarded solve)."""
 
     def __init__(self, eta: float, backend: str = "llvm"):
         self.eta = float(eta)
