@@ -10,7 +10,7 @@ Two layouts, chosen by :func:`node_chunk`:
   reduced with ``dr.block_sum`` by the caller.
 
 The node offsets and counts are opaque, so that every block and every rule traces the same kernel
-(compiled once). Padded nodes (the rule rounded up to a whole number of groups) carry weight 0.
+(compiled once). Padded nodes (the rule rounded up to a multiple of UNROLL) carry weight 0.
 """
 from __future__ import annotations
 
