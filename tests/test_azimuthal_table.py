@@ -76,6 +76,42 @@ def test_cubic_and_linear_variants_and_float32_lookups():
                 assert np.abs(np.asarray(x, dtype=np.float64) - y).max() <= 1e-5 * y.max()
 
 
+def _levels_and_angles(bands, n=40_000, seed=5):
+    """theta (float32, both signs) dense over every band, with the float32 neighbours of each band
+    edge, and the band (channel) each one belongs to by the sampler's own rounding."""
+    from fiberlab.sampling.fixed_point import proxy_level
+    edges = np.array([math.acos(lo) for lo, _ in bands], dtype=np.float32)
+    near = np.concatenate([np.nextafter(edges, np.float32(k * np.inf)) for k in (-1, 1)] + [edges])
+    rng = np.random.default_rng(seed)
+    th = np.concatenate([rng.uniform(0.0, 0.5 * math.pi, n).astype(np.float32), near, np.float32([0.0, 0.5 * math.pi])])
+    th = np.concatenate([th, -th])
+    q, _ = proxy_level(Float(th))
+    return th, q
+
+
+@pytest.mark.parametrize("interpolation", ["linear", "cubic"])
+def test_channel_bands_read_the_tables_values_bit_for_bit(interpolation):
+    """ChannelBands (each channel stored on the rows of its band) returns exactly what the table's
+    one-channel lookup returns wherever a lane reads its channel inside its band: float32 angles
+    dense over the sampler's proxy-level bands and at every band edge. Negative control: with the
+    bands given to the wrong channels, the lookups differ."""
+    from fiberlab.sampling.fixed_point import PROXY_LEVELS, proxy_level_bands
+    terms = [(p, 0.5 * 0.01 if p == 1 else 2 * 0.01) for p in (1, 2)]
+    table = at.AzimuthalTable(1.55, terms, [float(a) for a in PROXY_LEVELS], interpolation=interpolation)
+    bands = proxy_level_bands()
+    banded = table.channel_bands([1, 2], bands)
+    assert banded.cells < 0.3 * table.cells
+    th, q = _levels_and_angles(bands)
+    phi = Float(np.random.default_rng(6).uniform(-7.0, 7.0, th.size).astype(np.float32))
+    cos_i = dr.cos(Float(th))
+    want = table.orders_at([1, 2], phi, cos_i, channel=q)
+    got = banded.orders_at([1, 2], phi, cos_i, channel=q)
+    for p in (1, 2):
+        assert np.array_equal(np.asarray(got[p][0]), np.asarray(want[p][0])), p
+    wrong = table.channel_bands([1, 2], bands[1:] + bands[:1]).orders_at([1, 2], phi, cos_i, channel=q)
+    assert not np.array_equal(np.asarray(wrong[1][0]), np.asarray(want[1][0]))
+
+
 @pytest.mark.parametrize("interpolation", ["linear", "cubic"])
 def test_weighted_sums_are_the_sums_of_the_lookups(interpolation):
     """weighted_sums contracts the table with the summed interpolation weights: it equals the same

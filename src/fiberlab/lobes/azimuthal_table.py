@@ -85,7 +85,7 @@ from ..special import TINY_DENOMINATOR, TINY_FLOAT64
 from .azimuthal import azimuthal_scattering_grid, azimuthal_scattering_sum, residual_energy
 from .tables import TableCache
 
-__all__ = ["AzimuthalTable", "get_table", "grid_size", "table_errors", "K_PHI", "K_COS", "P_SAT",
+__all__ = ["AzimuthalTable", "ChannelBands", "get_table", "grid_size", "table_errors", "K_PHI", "K_COS", "P_SAT",
            "MAX_CELLS"]
 
 #: phi step in units of the order's azimuthal std sigma_p = sqrt(v_N)
@@ -140,6 +140,30 @@ def _catmull_rom(t):
             0.5 * (3.0 * t3 - 5.0 * t2 + 2.0),
             0.5 * (-3.0 * t3 + 4.0 * t2 + t),
             0.5 * (t3 - t2))
+
+
+def _phi_cell(x, n_phi: int):
+    """(node j as UInt32, fraction in [j, j + 1]) of x = |phi| on the n_phi nodes over [0, pi]."""
+    UInt = dr.uint32_array_t(type(x))
+    u = x * ((n_phi - 1) / math.pi)
+    j = dr.clip(dr.floor(u), 0.0, n_phi - 2.0)
+    return UInt(j), u - j
+
+
+def _row_cell(s, n_cos: int, cubic: bool):
+    """(first stored row read as UInt32, the rows' weights) at row coordinate s. Stored row = row + 1
+    (ghost row 0): cubic reads rows k-1 .. k+2 = stored k .. k+3, linear rows k, k+1 = stored k+1, k+2."""
+    UInt = dr.uint32_array_t(type(s))
+    t = s * (n_cos - 1.0)
+    k = dr.clip(dr.floor(t), 0.0, n_cos - 2.0)
+    f = t - k
+    return (UInt(k), _catmull_rom(f)) if cubic else (UInt(k) + 1, (1.0 - f, f))
+
+
+def _first_stored_row(c: float, n_cos: int, cubic: bool) -> int:
+    """:func:`_row_cell`'s first stored row at cos theta_d = c, in float64 on the host."""
+    t = _row_of_cos(min(max(float(c), 0.0), 1.0)) * (n_cos - 1.0)
+    return min(max(math.floor(t), 0), n_cos - 2) + (0 if cubic else 1)
 
 
 def _cells(grids) -> int:
@@ -283,17 +307,10 @@ class AzimuthalTable:
                 raise KeyError(f"order {p} is not tabulated (quadrature orders: {self.quadrature_orders})")
             n_phi, n_cos = self.grids[p]
             if n_phi not in cache_phi:
-                u = x * ((n_phi - 1) / math.pi)
-                j = dr.clip(dr.floor(u), 0.0, n_phi - 2.0)
-                cache_phi[n_phi] = (UInt(j), u - j)
+                cache_phi[n_phi] = _phi_cell(x, n_phi)
             j, fu = cache_phi[n_phi]
             if n_cos not in cache_row:
-                t = s * (n_cos - 1.0)
-                k = dr.clip(dr.floor(t), 0.0, n_cos - 2.0)
-                f = t - k
-                # stored row = row + 1 (ghost row 0): cubic reads rows k-1 .. k+2 = stored k .. k+3,
-                # linear rows k, k+1 = stored k+1, k+2
-                cache_row[n_cos] = (UInt(k), _catmull_rom(f)) if cubic else (UInt(k) + 1, (1.0 - f, f))
+                cache_row[n_cos] = _row_cell(s, n_cos, cubic)
             k, w = cache_row[n_cos]
             row = n_phi * n_mu
             base = k * row + j * n_mu
@@ -360,6 +377,11 @@ class AzimuthalTable:
                 out[:, :, ch] += (left @ self._blocks[i * n_mu + ch]) @ right
         return out
 
+    def channel_bands(self, orders: Sequence[int], bands: Sequence[tuple[float, float]]) -> "ChannelBands":
+        """These orders with channel c stored only on the rows a lookup at cos theta_d in
+        ``bands[c]`` = (lo, hi) reads (:class:`ChannelBands`)."""
+        return ChannelBands(self, orders, bands)
+
     def tail_at(self, cos_d) -> list:
         """[residual_energy(tail_order, theta_d) per channel] (linear in cos theta_d)."""
         if self.tail64 is None:
@@ -376,6 +398,94 @@ class AzimuthalTable:
             a = dr.gather(Float, tail, k + ch * N_TAIL)
             b = dr.gather(Float, tail, k + (ch * N_TAIL + 1))
             out.append(dr.maximum(dr.fma(f, b - a, a), 0.0))
+        return out
+
+
+class ChannelBands:
+    """Orders of an :class:`AzimuthalTable` read with one channel per lane, where the caller knows
+    the band of cos theta_d at which each channel is read: channel c stored on its own, on the rows
+    a lookup in its band can read, channel after channel.
+
+    The table keeps a node's channels side by side, so a one-channel lookup uses one value of each
+    cache line it loads and the lookups of all lanes touch the whole table. The sampler's density of
+    the orders drawn azimuth first is such a lookup: its channel is the proxy level of theta_i, read
+    at cos theta_i, so level q only ever reads the rows of its own band of theta_i. Banded, those
+    rows are ~1/8 of the table (docs/sampling.md "Speed"). The values and the interpolation are the
+    table's, so :meth:`orders_at` returns bit for bit what the table's returns in the band; a
+    lookup outside its channel's band reads the band's nearest rows instead.
+    """
+
+    #: rows kept beyond each end of a band: a float32 cos theta_d rounded across a row boundary
+    #: still finds its rows in the band
+    MARGIN_ROWS = 1
+
+    def __init__(self, table: AzimuthalTable, orders: Sequence[int], bands: Sequence[tuple[float, float]]):
+        n_ch = len(table.mu_a)
+        if len(bands) != n_ch:
+            raise ValueError(f"ChannelBands: {len(bands)} bands for {n_ch} channels")
+        self.orders = [int(p) for p in orders]
+        self.grids = {p: table.grids[p] for p in self.orders}
+        self.interpolation = table.interpolation
+        self.n_channels = n_ch
+        cubic = self.interpolation == "cubic"
+        reads = 4 if cubic else 2
+        first, last, start, blocks, offset = [], [], [], [], 0
+        for p in self.orders:
+            i = table.orders.index(p)
+            n_phi, n_cos = table.grids[p]
+            top = n_cos - 2 + (0 if cubic else 1)           # the last first-row a lookup can have
+            for c, (lo, hi) in enumerate(bands):
+                r0 = max(_first_stored_row(lo, n_cos, cubic) - self.MARGIN_ROWS, 0 if cubic else 1)
+                r1 = min(_first_stored_row(hi, n_cos, cubic) + self.MARGIN_ROWS, top)
+                block = table._blocks[i * n_ch + c][r0:r1 + reads]
+                first.append(r0)
+                last.append(r1)
+                start.append(offset)
+                blocks.append(block.ravel())
+                offset += block.size
+        self._first, self._last, self._start = first, last, start
+        self._values = np.concatenate(blocks)
+        self._arrays = {}
+        self._lock = threading.Lock()
+
+    @property
+    def cells(self) -> int:
+        """Stored values (all orders and channels)."""
+        return int(self._values.size)
+
+    def _device(self, Float):
+        with self._lock:
+            if Float not in self._arrays:
+                UInt = dr.uint32_array_t(Float)
+                dtype = np.float32 if dr.type_v(Float) == dr.VarType.Float32 else np.float64
+                arrays = (Float(self._values.astype(dtype)), UInt(self._first), UInt(self._last), UInt(self._start))
+                dr.eval(arrays)
+                self._arrays[Float] = arrays
+            return self._arrays[Float]
+
+    def orders_at(self, orders: Sequence[int], phi, cos_d, channel) -> dict[int, list]:
+        """{p: [N_p(phi, cos_d) of channel ``channel``]} (UInt32, one channel per lane), as
+        :meth:`AzimuthalTable.orders_at` with ``channel``."""
+        Float = type(phi)
+        data, first, last, start = self._device(Float)
+        cubic = self.interpolation == "cubic"
+        x = dr.abs(wrap_pi(phi))
+        s = _row_of_cos(dr.clip(cos_d, 0.0, 1.0))
+        out = {}
+        for p in orders:
+            n_phi, n_cos = self.grids[p]
+            j, fu = _phi_cell(x, n_phi)
+            k, w = _row_cell(s, n_cos, cubic)
+            band = self.orders.index(p) * self.n_channels + channel
+            r0 = dr.gather(type(k), first, band)
+            k = dr.clip(k, r0, dr.gather(type(k), last, band))      # a no-op in the band
+            idx = dr.gather(type(k), start, band) + (k - r0) * n_phi + j
+            acc = 0.0
+            for m in range(len(w)):
+                a = dr.gather(Float, data, idx + m * n_phi)
+                b = dr.gather(Float, data, idx + (m * n_phi + 1))
+                acc = acc + w[m] * dr.fma(fu, b - a, a)
+            out[p] = [dr.maximum(acc, 0.0)]
         return out
 
 

@@ -58,14 +58,14 @@ import numpy as np
 from ..errors import FiberlabError
 from ..frame import angles, direction, eta_perp, wrap_pi
 from ..lobes.azimuthal import attenuation, attenuation_residual, azimuthal_shift, azimuthal_variance
-from ..lobes.azimuthal_table import get_table
+from ..lobes.azimuthal_table import ChannelBands, get_table
 from ..lobes.longitudinal import prepare_longitudinal_sample, sample_longitudinal_prepared
 from ..lobes.nusselt import h_from_phi_r
 from ..lobes.tables import TableCache
 from ..special import TINY_DENOMINATOR, TINY_FLOAT64, TINY_LOG_ARGUMENT, gauss_legendre, wrapped_gaussian
 
 __all__ = ["SAMPLE_DIMENSIONS", "DEFAULT_ITERATIONS", "MAX_ITERATIONS", "PROXY_LEVELS", "sample", "pdf",
-           "pdf_from_longitudinals", "longitudinals", "pair_angles", "orders", "proxy_level",
+           "pdf_from_longitudinals", "longitudinals", "pair_angles", "orders", "proxy_level", "proxy_level_bands",
            "pdf_tables", "PdfTables"]
 
 SAMPLE_DIMENSIONS = 6
@@ -135,6 +135,14 @@ def proxy_level(theta_i):
         q = dr.select(above, k, q)
         level = dr.select(above, PROXY_LEVELS[k], level)
     return q, dr.copysign(level, theta_i)
+
+
+def proxy_level_bands() -> list[tuple[float, float]]:
+    """The band of cos theta_i of each proxy level, (lo, hi) per level: the cosines of the |theta_i|
+    that :func:`proxy_level` rounds to it (the sampler's density of the orders drawn azimuth first
+    reads its level at cos theta_i; :meth:`PdfTables.specular`)."""
+    edges = [0.0] + [0.5 * (a + b) for a, b in zip(PROXY_LEVELS, PROXY_LEVELS[1:])] + [0.5 * math.pi]
+    return [(math.cos(b), math.cos(a)) for a, b in zip(edges, edges[1:])]
 
 
 def _proxy_weights(model, h, theta_i):
@@ -234,6 +242,16 @@ class PdfTables:
         self.inv_mass = Float((1.0 / np.maximum(mass, TINY_FLOAT64)).astype(np.float32 if f32 else np.float64).ravel())
         dr.eval(self.proxy, self.tail, self.weights, self.scale, self.node_cdf, self.nodes, self.offset_cdf, self.inv_mass)
         self.P, self.n_nodes = P, len(x)
+        self._specular = {}
+
+    def specular(self, orders) -> ChannelBands:
+        """Q_p of ``orders`` (tabulated, drawn azimuth first) banded by level: read at cos theta_i
+        with the level of theta_i, each level's band of rows on its own (:class:`~fiberlab.lobes.
+        azimuthal_table.ChannelBands`: the same values, ~1/8 of the cache lines)."""
+        key = tuple(orders)
+        if key not in self._specular:
+            self._specular[key] = self.table.channel_bands(key, proxy_level_bands())
+        return self._specular[key]
 
     def probabilities(self, h, q) -> list:
         """[P(p | h; q) for p = 0 .. P + 1] (the proxy table, linear in h)."""
@@ -525,7 +543,7 @@ def pdf_from_longitudinals(model, theta_i, theta_o, phi, Ms, scheme: str | None 
     Q = table.orders_at(at_theta_d, phi, dr.cos(theta_d), channel=q) if at_theta_d else {}
     at_specular = [p for p in table.orders if p in first]
     if at_specular:
-        Q.update(table.orders_at(at_specular, phi, dr.cos(theta_i), channel=q))
+        Q.update(tabs.specular(at_specular).orders_at(at_specular, phi, dr.cos(theta_i), channel=q))
     for p in table.orders:
         total = dr.fma(Ms[p], Q[p][0], total)
     total = dr.fma(Ms[P + 1], dr.gather(Float, tabs.tail, q) * dr.inv_two_pi, total)
