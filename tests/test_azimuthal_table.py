@@ -89,27 +89,36 @@ def _levels_and_angles(bands, n=40_000, seed=5):
     return th, q
 
 
+@pytest.mark.parametrize("reads", ["incidence", "exit"])
 @pytest.mark.parametrize("interpolation", ["linear", "cubic"])
-def test_channel_bands_read_the_tables_values_bit_for_bit(interpolation):
+def test_channel_bands_read_the_tables_values_bit_for_bit(interpolation, reads):
     """ChannelBands (each channel stored on the rows of its band) returns exactly what the table's
-    one-channel lookup returns wherever a lane reads its channel inside its band: float32 angles
-    dense over the sampler's proxy-level bands and at every band edge. Negative control: with the
-    bands given to the wrong channels, the lookups differ."""
-    from fiberlab.sampling.fixed_point import PROXY_LEVELS, proxy_level_bands
+    one-channel lookup returns wherever a lane reads its channel inside its band, for the sampler's
+    two banded reads: at cos theta_i, and at cos theta_d = cos((theta_o - theta_i) / 2) with theta_o
+    over [-pi/2, pi/2] and at both ends; float32 theta_i dense over every proxy level and at every
+    level's edge. Negative control: with the bands given to the wrong levels, the lookups differ."""
+    from fiberlab.sampling.fixed_point import PROXY_LEVELS, exit_bands, incidence_bands
     terms = [(p, 0.5 * 0.01 if p == 1 else 2 * 0.01) for p in (1, 2)]
     table = at.AzimuthalTable(1.55, terms, [float(a) for a in PROXY_LEVELS], interpolation=interpolation)
-    bands = proxy_level_bands()
+    bands = incidence_bands() if reads == "incidence" else exit_bands()
     banded = table.channel_bands([1, 2], bands)
-    assert banded.cells < 0.3 * table.cells
-    th, q = _levels_and_angles(bands)
-    phi = Float(np.random.default_rng(6).uniform(-7.0, 7.0, th.size).astype(np.float32))
-    cos_i = dr.cos(Float(th))
-    want = table.orders_at([1, 2], phi, cos_i, channel=q)
-    got = banded.orders_at([1, 2], phi, cos_i, channel=q)
+    assert banded.cells < (0.3 if reads == "incidence" else 0.75) * table.cells
+    th, q = _levels_and_angles(incidence_bands())
+    rng = np.random.default_rng(6)
+    phi = Float(rng.uniform(-7.0, 7.0, th.size).astype(np.float32))
+    if reads == "incidence":
+        cos = dr.cos(Float(th))
+    else:
+        half_pi = np.float32(0.5 * math.pi)          # rounds up: |theta_o| may exceed pi/2 by an ulp
+        th_o = np.where(rng.random(th.size) < 0.3, np.where(th > 0, -half_pi, half_pi),
+                        rng.uniform(-half_pi, half_pi, th.size)).astype(np.float32)
+        cos = dr.cos(0.5 * (Float(th_o) - Float(th)))
+    want = table.orders_at([1, 2], phi, cos, channel=q)
+    got = banded.orders_at([1, 2], phi, cos, channel=q)
     for p in (1, 2):
         assert np.array_equal(np.asarray(got[p][0]), np.asarray(want[p][0])), p
-    wrong = table.channel_bands([1, 2], bands[1:] + bands[:1]).orders_at([1, 2], phi, cos_i, channel=q)
-    assert not np.array_equal(np.asarray(wrong[1][0]), np.asarray(want[1][0]))
+    wrong = table.channel_bands([1, 2], bands[1:] + bands[:1]).orders_at([1, 2], phi, cos, channel=q)
+    assert not all(np.array_equal(np.asarray(wrong[p][0]), np.asarray(want[p][0])) for p in (1, 2))
 
 
 @pytest.mark.parametrize("interpolation", ["linear", "cubic"])

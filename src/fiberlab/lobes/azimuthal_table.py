@@ -407,12 +407,12 @@ class ChannelBands:
     a lookup in its band can read, channel after channel.
 
     The table keeps a node's channels side by side, so a one-channel lookup uses one value of each
-    cache line it loads and the lookups of all lanes touch the whole table. The sampler's density of
-    the orders drawn azimuth first is such a lookup: its channel is the proxy level of theta_i, read
-    at cos theta_i, so level q only ever reads the rows of its own band of theta_i. Banded, those
-    rows are ~1/8 of the table (docs/sampling.md "Speed"). The values and the interpolation are the
-    table's, so :meth:`orders_at` returns bit for bit what the table's returns in the band; a
-    lookup outside its channel's band reads the band's nearest rows instead.
+    cache line it loads and the lookups of all lanes touch the whole table. The sampler's pdf reads
+    such lookups: its channel is the proxy level of theta_i, and a level reads only its band of
+    theta_i (the orders drawn azimuth first, read at cos theta_i: ~1/8 of the rows) or of theta_d
+    (the others: |theta_d| <= (pi/2 + |theta_i|) / 2; docs/sampling.md "Speed"). The values and the
+    interpolation are the table's, so :meth:`orders_at` returns bit for bit what the table's returns
+    in the band; a lookup outside its channel's band reads the band's nearest rows instead.
     """
 
     #: rows kept beyond each end of a band: a float32 cos theta_d rounded across a row boundary

@@ -65,7 +65,8 @@ from ..lobes.tables import TableCache
 from ..special import TINY_DENOMINATOR, TINY_FLOAT64, TINY_LOG_ARGUMENT, gauss_legendre, wrapped_gaussian
 
 __all__ = ["SAMPLE_DIMENSIONS", "DEFAULT_ITERATIONS", "MAX_ITERATIONS", "PROXY_LEVELS", "sample", "pdf",
-           "pdf_from_longitudinals", "longitudinals", "pair_angles", "orders", "proxy_level", "proxy_level_bands",
+           "pdf_from_longitudinals", "longitudinals", "pair_angles", "orders", "proxy_level", "incidence_bands",
+           "exit_bands",
            "pdf_tables", "PdfTables"]
 
 SAMPLE_DIMENSIONS = 6
@@ -137,12 +138,23 @@ def proxy_level(theta_i):
     return q, dr.copysign(level, theta_i)
 
 
-def proxy_level_bands() -> list[tuple[float, float]]:
-    """The band of cos theta_i of each proxy level, (lo, hi) per level: the cosines of the |theta_i|
-    that :func:`proxy_level` rounds to it (the sampler's density of the orders drawn azimuth first
-    reads its level at cos theta_i; :meth:`PdfTables.specular`)."""
-    edges = [0.0] + [0.5 * (a + b) for a, b in zip(PROXY_LEVELS, PROXY_LEVELS[1:])] + [0.5 * math.pi]
-    return [(math.cos(b), math.cos(a)) for a, b in zip(edges, edges[1:])]
+def _level_edges() -> list[float]:
+    """|theta_i| at the edges of the proxy levels: level q holds edges[q] <= |theta_i| < edges[q + 1]."""
+    return [0.0] + [0.5 * (a + b) for a, b in zip(PROXY_LEVELS, PROXY_LEVELS[1:])] + [0.5 * math.pi]
+
+
+def incidence_bands() -> list[tuple[float, float]]:
+    """Per proxy level, the band (lo, hi) of cos theta_i of the |theta_i| that :func:`proxy_level`
+    rounds to it: where the pdf reads the orders drawn azimuth first (:meth:`PdfTables.q_lookup`)."""
+    e = _level_edges()
+    return [(math.cos(b), math.cos(a)) for a, b in zip(e, e[1:])]
+
+
+def exit_bands() -> list[tuple[float, float]]:
+    """Per proxy level, the band of cos theta_d with theta_d = (theta_o - theta_i) / 2 at that level:
+    |theta_o| <= pi/2, so |theta_d| <= (pi/2 + |theta_i|) / 2 (:meth:`PdfTables.q_lookup`)."""
+    e = _level_edges()
+    return [(math.cos(0.5 * (0.5 * math.pi + b)), 1.0) for b in e[1:]]
 
 
 def _proxy_weights(model, h, theta_i):
@@ -242,16 +254,18 @@ class PdfTables:
         self.inv_mass = Float((1.0 / np.maximum(mass, TINY_FLOAT64)).astype(np.float32 if f32 else np.float64).ravel())
         dr.eval(self.proxy, self.tail, self.weights, self.scale, self.node_cdf, self.nodes, self.offset_cdf, self.inv_mass)
         self.P, self.n_nodes = P, len(x)
-        self._specular = {}
+        self._banded = {}
 
-    def specular(self, orders) -> ChannelBands:
-        """Q_p of ``orders`` (tabulated, drawn azimuth first) banded by level: read at cos theta_i
-        with the level of theta_i, each level's band of rows on its own (:class:`~fiberlab.lobes.
-        azimuthal_table.ChannelBands`: the same values, ~1/8 of the cache lines)."""
-        key = tuple(orders)
-        if key not in self._specular:
-            self._specular[key] = self.table.channel_bands(key, proxy_level_bands())
-        return self._specular[key]
+    def q_lookup(self, orders, at: str) -> ChannelBands:
+        """The Q_p of ``orders`` (tabulated) as the pdf reads them: at level q, at cos theta_i
+        (``at="incidence"``: the orders drawn azimuth first) or at cos theta_d (``at="exit"``), each
+        level's band of rows on its own (:class:`~fiberlab.lobes.azimuthal_table.ChannelBands`, the
+        table's values bit for bit; docs/sampling.md "Speed")."""
+        key = (tuple(orders), at)
+        if key not in self._banded:
+            bands = incidence_bands() if at == "incidence" else exit_bands()
+            self._banded[key] = self.table.channel_bands(key[0], bands)
+        return self._banded[key]
 
     def probabilities(self, h, q) -> list:
         """[P(p | h; q) for p = 0 .. P + 1] (the proxy table, linear in h)."""
@@ -540,10 +554,10 @@ def pdf_from_longitudinals(model, theta_i, theta_o, phi, Ms, scheme: str | None 
     # p >= 1: Q_p(φ, θ_d; q) from the table; the tail: uniform in φ
     table = tabs.table
     at_theta_d = [p for p in table.orders if p not in first]
-    Q = table.orders_at(at_theta_d, phi, dr.cos(theta_d), channel=q) if at_theta_d else {}
+    Q = tabs.q_lookup(at_theta_d, "exit").orders_at(at_theta_d, phi, dr.cos(theta_d), q) if at_theta_d else {}
     at_specular = [p for p in table.orders if p in first]
     if at_specular:
-        Q.update(tabs.specular(at_specular).orders_at(at_specular, phi, dr.cos(theta_i), channel=q))
+        Q.update(tabs.q_lookup(at_specular, "incidence").orders_at(at_specular, phi, dr.cos(theta_i), q))
     for p in table.orders:
         total = dr.fma(Ms[p], Q[p][0], total)
     total = dr.fma(Ms[P + 1], dr.gather(Float, tabs.tail, q) * dr.inv_two_pi, total)
