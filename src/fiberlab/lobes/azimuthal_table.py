@@ -160,6 +160,18 @@ def _row_cell(s, n_cos: int, cubic: bool):
     return (UInt(k), _catmull_rom(f)) if cubic else (UInt(k) + 1, (1.0 - f, f))
 
 
+def _interpolate(data, idx, fu, w, row: int, step: int):
+    """The interpolant at node idx of ``data`` (clamped at 0): linear in phi between idx and
+    idx + step, the rows idx + m row weighted by w[m]."""
+    Float = type(fu)
+    acc = 0.0
+    for m in range(len(w)):
+        a = dr.gather(Float, data, idx + m * row)
+        b = dr.gather(Float, data, idx + (m * row + step))
+        acc = acc + w[m] * dr.fma(fu, b - a, a)
+    return dr.maximum(acc, 0.0)
+
+
 def _first_stored_row(c: float, n_cos: int, cubic: bool) -> int:
     """:func:`_row_cell`'s first stored row at cos theta_d = c, in float64 on the host."""
     t = _row_of_cos(min(max(float(c), 0.0), 1.0)) * (n_cos - 1.0)
@@ -295,7 +307,6 @@ class AzimuthalTable:
         ``channel``: None (every channel) or a UInt32 array choosing one channel per lane; then
         {p: [value]}."""
         Float = type(phi)
-        UInt = dr.uint32_array_t(Float)
         data, _, offsets = self._device(Float)
         n_mu = len(self.mu_a)
         cubic = self.interpolation == "cubic"
@@ -317,12 +328,7 @@ class AzimuthalTable:
             chans = []
             for ch in (range(n_mu) if channel is None else (None,)):
                 idx = base + (offsets[p] + (channel if ch is None else ch))
-                acc = 0.0
-                for m in range(len(w)):
-                    a = dr.gather(Float, data, idx + m * row)
-                    b = dr.gather(Float, data, idx + (m * row + n_mu))
-                    acc = acc + w[m] * dr.fma(fu, b - a, a)
-                chans.append(dr.maximum(acc, 0.0))
+                chans.append(_interpolate(data, idx, fu, w, row, n_mu))
             out[p] = chans
         return out
 
@@ -480,12 +486,7 @@ class ChannelBands:
             r0 = dr.gather(type(k), first, band)
             k = dr.clip(k, r0, dr.gather(type(k), last, band))      # a no-op in the band
             idx = dr.gather(type(k), start, band) + (k - r0) * n_phi + j
-            acc = 0.0
-            for m in range(len(w)):
-                a = dr.gather(Float, data, idx + m * n_phi)
-                b = dr.gather(Float, data, idx + (m * n_phi + 1))
-                acc = acc + w[m] * dr.fma(fu, b - a, a)
-            out[p] = [dr.maximum(acc, 0.0)]
+            out[p] = [_interpolate(data, idx, fu, w, n_phi, 1)]
         return out
 
 

@@ -261,6 +261,8 @@ class PdfTables:
         (``at="incidence"``: the orders drawn azimuth first) or at cos theta_d (``at="exit"``), each
         level's band of rows on its own (:class:`~fiberlab.lobes.azimuthal_table.ChannelBands`, the
         table's values bit for bit; docs/sampling.md "Speed")."""
+        if at not in ("incidence", "exit"):
+            raise ValueError(f"q_lookup: at must be 'incidence' or 'exit', got {at!r}")
         key = (tuple(orders), at)
         if key not in self._banded:
             bands = incidence_bands() if at == "incidence" else exit_bands()
