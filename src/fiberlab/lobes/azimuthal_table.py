@@ -477,11 +477,15 @@ class ChannelBands:
         cubic = self.interpolation == "cubic"
         x = dr.abs(wrap_pi(phi))
         s = _row_of_cos(dr.clip(cos_d, 0.0, 1.0))
-        out = {}
+        out, cache_phi, cache_row = {}, {}, {}
         for p in orders:
             n_phi, n_cos = self.grids[p]
-            j, fu = _phi_cell(x, n_phi)
-            k, w = _row_cell(s, n_cos, cubic)
+            if n_phi not in cache_phi:
+                cache_phi[n_phi] = _phi_cell(x, n_phi)
+            j, fu = cache_phi[n_phi]
+            if n_cos not in cache_row:
+                cache_row[n_cos] = _row_cell(s, n_cos, cubic)
+            k, w = cache_row[n_cos]
             band = self.orders.index(p) * self.n_channels + channel
             r0 = dr.gather(type(k), first, band)
             k = dr.clip(k, r0, dr.gather(type(k), last, band))      # a no-op in the band

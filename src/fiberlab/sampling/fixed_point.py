@@ -131,8 +131,9 @@ def proxy_level(theta_i):
     a = dr.abs(theta_i)
     q = dr.zeros(UInt, dr.width(theta_i))
     level = Float(PROXY_LEVELS[0]) + 0.0 * a
+    edges = _level_edges()
     for k in range(1, len(PROXY_LEVELS)):
-        above = a >= 0.5 * (PROXY_LEVELS[k - 1] + PROXY_LEVELS[k])
+        above = a >= edges[k]
         q = dr.select(above, k, q)
         level = dr.select(above, PROXY_LEVELS[k], level)
     return q, dr.copysign(level, theta_i)
