@@ -38,7 +38,8 @@ import numpy as np
 from .. import backend as _backend
 from ..grid import LOBES, LatLong
 from ..lobes.longitudinal import lobe_terms, longitudinal_from_terms
-from ..models.deon2011 import DEon2011, cone_shift, longitudinal_std
+from ..models.lobe_parts import FlatLongitudinal, Lobe, cone_shift, deon_lobes, longitudinal_std
+from ..models.lobe_sum import ProductModel
 from .measures import longitudinal_profile, profile_peak, profile_width
 
 __all__ = ["FITTED_LOBES", "AzimuthalOnly", "BestFit", "fit_separable", "longitudinal_rows"]
@@ -55,17 +56,19 @@ ZOOM_LEVELS = 6
 ZOOM_POINTS = 9
 
 
-class AzimuthalOnly(DEon2011):
-    """d'Eon 2011 with M_p = 1 for R, TT and TRT: its image is the bin average of N_p alone (the
-    factor the fit keeps). Only those three lobes are evaluated."""
+class AzimuthalOnly(ProductModel):
+    """d'Eon 2011 with M_p = 1 for R, TT and TRT (:class:`~fiberlab.models.lobe_parts.FlatLongitudinal`):
+    its image is the bin average of N_p alone (the factor the fit keeps). Only those three lobes are
+    evaluated."""
 
     name = "deon2011_azimuthal"
     lobe_names = FITTED_LOBES
 
-    def longitudinal(self, p, theta_i, theta_o, phi):
-        if p > 2:
-            return super().longitudinal(p, theta_i, theta_o, phi)
-        return dr.zeros(type(theta_o), dr.width(theta_o)) + 1.0
+    def compose(self) -> dict[int, Lobe]:
+        lobes = deon_lobes(self.fiber, self.max_order)
+        for p in (0, 1, 2):
+            lobes[p] = Lobe(p, FlatLongitudinal(), lobes[p].azimuthal)
+        return lobes
 
 
 def longitudinal_rows(cone: np.ndarray, sigma: np.ndarray, grid: LatLong, subrows: int = FIT_SUBROWS,

@@ -43,7 +43,7 @@ from scipy import sparse
 from ..backend import channels_last
 from ..grid import LOBES, LatLong
 from ..jit_inputs import aligned
-from ..lobes.azimuthal import azimuthal_variance, smooth_reflection_azimuth
+from ..lobes.azimuthal import smooth_reflection_azimuth
 from ..lobes.bin_average import azimuthal_columns, tail_energy_rows
 
 __all__ = ["binned_lobes", "azimuthal_factors", "fine_points", "ROW_POINTS_1D", "MAX_FINE_POINTS"]
@@ -171,7 +171,7 @@ class _Factors:
             if p in tabulated:
                 arr = channels_last(table.orders_at([p], PH, cos_d)[p], real).reshape(n_r, n_c, n_mu)
             else:
-                arr = azimuthal_columns([(p, azimuthal_variance(p, f.beta), None)], theta_d, n_c, f.eta, mus,
+                arr = azimuthal_columns([(p, model.azimuthal_variance(p), None)], theta_d, n_c, f.eta, mus,
                                         model.n_nodes).astype(real)
             self.N[p] = arr
         # TRRT and rest: d'Eon 2011's constant geometry, M_p a function of theta_o only
@@ -185,7 +185,7 @@ class _Factors:
             tab = [p for p in ps if p in tabulated]
             quad = [p for p in ps if p not in tabulated]
             if quad:
-                terms = [(p, azimuthal_variance(p, f.beta), ms[p]) for p in quad]
+                terms = [(p, model.azimuthal_variance(p), ms[p]) for p in quad]
                 rows += azimuthal_columns(terms, theta_d, g.n_phi, f.eta, mus, model.n_nodes)
             if name == "rest":      # the closed-form remainder of the orders > P, uniform in phi
                 tail = tail_energy_rows(P + 1, theta_d, f.eta, mus, model.n_nodes)
@@ -206,7 +206,10 @@ def azimuthal_factors(model, theta_i: float, g: LatLong, k: int) -> _Factors:
     k): N_R, N_TT and N_TRT on the k x k sub-grid (channels last) and the TRRT and rest lobes as
     bin averages. One entry is kept (a trace's models ask for the same one in turn)."""
     f = model.fiber
-    key = (f.eta, f.beta, f.alpha, tuple(f.mu_a), model.n_nodes, model.max_order, model.azimuthal,
+    # the parts of the orders computed here (TRRT and rest: their geometry, every order's v_N)
+    parts = tuple(model.lobe_table[p].geometry for p in range(3, model.max_order + 2))
+    variances = tuple(model.azimuthal_variance(p) for p in range(1, model.max_order + 1))
+    key = (f.eta, parts, variances, f.alpha, tuple(f.mu_a), model.n_nodes, model.max_order, model.azimuthal,
            model.dtype, model.backend, float(theta_i), g.n_phi, g.n_theta, int(k))
     with _LOCK:
         hit = _CACHE.get(key)

@@ -43,6 +43,7 @@ import functools
 import math
 import threading
 import time
+from dataclasses import dataclass, field
 
 import drjit as dr
 import numpy as np
@@ -53,15 +54,18 @@ from ..fiber import Fiber
 from ..grid import LOBES, LatLong
 from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.longitudinal_moments import NARROW_STD, geometry_from_moments
+from ..lobes.nusselt import TTInverse
 from ..lobes.azimuthal import attenuation, azimuthal_scattering_sum, azimuthal_variance, smooth_reflection_azimuth
 from ..lobes.rough_reflection import rough_reflection, rough_reflection_energy
 from ..special import TINY_DENOMINATOR, gauss_legendre
 from ..simulator import simulate_incidences
-from ..frame import angles, wrap_pi
+from ..frame import wrap_pi
 from ..lobes.bin_average import azimuthal_columns
-from ..jit_inputs import aligned, public_call
-from .base import sub_sample_indices, sub_sample_points, sum_lobes
-from .nonseparable import V_MIN, NonSeparable
+from ..jit_inputs import aligned
+from .base import sub_sample_indices, sub_sample_points
+from .lobe_parts import Lobe, deon_lobes
+from .lobe_sum import ComposedModel
+from .nusselt_parts import V_MIN, NusseltCone
 
 __all__ = ["FiberLab2026", "SimulatedEnergies", "energy_nodes", "CORE_STEP", "CORE_EDGE", "GRAZING_STEPS", "CUTOFF_NODES", "RAYS_PER_NODE",
            "DENSE_NODES", "ENERGY_SEED", "SAMPLED_ORDERS", "THETA_MAX", "FITTED_GEOMETRY", "SHAPE_PHI", "SHAPE_THETA",
@@ -339,8 +343,47 @@ def simulated_energies(fiber: Fiber, backend: str = "llvm") -> SimulatedEnergies
                      _backend.plain(backend))
 
 
-class FiberLab2026(NonSeparable):
-    """nonsep's lobe shapes with the simulator's lobe energies (module docstring)."""
+@dataclass(frozen=True)
+class TalliedCone:
+    """The longitudinal geometry of TT or TRT from the shape tally (a lobe part): (theta_cone, v) of
+    the M whose mean and std of theta_o are the tallied ones in the folded azimuth bin of |phi|,
+    read from the dense shape table at (theta_i, |phi|) (:meth:`FiberLab2026.shape_lookup`); outside
+    Dr.Jit kernels, nonsep's geometry."""
+
+    order: int
+    lookup: object = field(compare=False)
+    fallback: NusseltCone = field(compare=False)
+    depends_on: frozenset = frozenset({"phi"})
+
+    def cone_and_variance(self, theta_i, theta_o, phi):
+        if dr.is_jit_v(theta_i):
+            phi = phi + 0.0 * theta_i
+            cone, sd = self.lookup(theta_i, phi, (f"cone{self.order}", f"sd{self.order}"))
+            return cone, dr.maximum(sd * sd, V_MIN)
+        return self.fallback.cone_and_variance(theta_i, theta_o, phi)
+
+    def longitudinal(self, theta_i, theta_o, phi):
+        cone, v = self.cone_and_variance(theta_i, theta_o, phi)
+        return longitudinal_scattering(v, cone, theta_o)
+
+
+class FiberLab2026(ComposedModel):
+    """The rough cylinder's R, the simulator's lobe energies and the tallied shapes of TT and TRT
+    (module docstring).
+
+    ====== ============================================= =========================================
+    order  longitudinal geometry (M_p; the sampler's)    S_p
+    ====== ============================================= =========================================
+    R      nonsep's cone (the sampler's proposal)        the rough reflection integral S_R
+    TT     the shape tally's (:class:`TalliedCone`)      E_TT M_TT n_TT (tallied profile)
+    TRT    the shape tally's (:class:`TalliedCone`)      E_TRT M_TRT N_TRT x tallied ratio
+    TRRT   d'Eon's constant cone                         E_TRRT M_TRRT N_TRRT (normalised)
+    rest   d'Eon's order-4 cone                          E_rest M_4 / (2 pi)
+    ====== ============================================= =========================================
+
+    Every azimuthal profile part is d'Eon's N_p (the sampler's proposal draws R .. order 4 and the
+    closed-form tail from it).
+    """
 
     name = "fiberlab2026"
     lobe_names = LOBES
@@ -349,8 +392,8 @@ class FiberLab2026(NonSeparable):
         # max_order = SAMPLED_ORDERS: the lobes use N_p for p <= 3 only (the rest lobe is uniform in
         # phi), so the azimuthal table holds orders 1..4 and the sampler's proposal draws R..TRRT,
         # order 4 and the closed-form tail above it
-        super().__init__(fiber, widths="derived", n_nodes=n_nodes, max_order=SAMPLED_ORDERS, azimuthal="table",
-                         dtype=dtype, backend=backend)
+        super().__init__(fiber, n_nodes=n_nodes, max_order=SAMPLED_ORDERS, azimuthal="table", dtype=dtype,
+                         backend=backend)
         self.energies_table = simulated_energies(self.fiber, backend)
         self._weights = None
         self._weight_arrays = {}
@@ -359,21 +402,20 @@ class FiberLab2026(NonSeparable):
         self._node_geom = None
         self.r_nodes = R_NODES
 
+    def compose(self) -> dict[int, Lobe]:
+        f = self.fiber
+        lobes = deon_lobes(f, self.max_order)
+        nonsep_cone = {p: NusseltCone(p, f.eta, f.beta, f.alpha, tables=True, tt_inverse=TTInverse(f.eta, self.backend))
+                       for p in (0, 1, 2)}
+        lobes[0] = Lobe(0, nonsep_cone[0], lobes[0].azimuthal)
+        for p in FITTED_GEOMETRY:
+            lobes[p] = Lobe(p, TalliedCone(p, self.shape_lookup, nonsep_cone[p]), lobes[p].azimuthal)
+        return lobes
+
     def prepare(self, call: str) -> None:
         super().prepare(call)
         self._weight_data(self.Float)
         self._shape_data(self.Float)
-
-    @property
-    def iterated_orders(self) -> tuple:
-        """TT and TRT: their geometry (the shape tally's, per azimuth bin) depends on phi alone."""
-        return FITTED_GEOMETRY
-
-    @property
-    def azimuth_first_orders(self) -> tuple:
-        """TT and TRT: the explicit sampler draws their azimuth first (at theta_d = -theta_i) and
-        theta_o from M_p(phi, .)."""
-        return FITTED_GEOMETRY
 
     def describe(self) -> dict:
         return {"energy_nodes": int(self.energies_table.theta.size), "rays_per_node": RAYS_PER_NODE, "n_nodes": self.n_nodes}
@@ -675,15 +717,6 @@ class FiberLab2026(NonSeparable):
             out.append(dr.lerp(dr.lerp(a0, a1, fp), dr.lerp(b0, b1, fp), ft))
         return out
 
-    def geometry(self, p: int, theta_i, theta_o, phi):
-        """(theta_cone, v) of lobe p: for TT and TRT (FITTED_GEOMETRY) the shape tally's, a function of
-        (theta_i, |phi|) read from the dense shape table; nonsep's otherwise."""
-        if p in FITTED_GEOMETRY and dr.is_jit_v(theta_i):
-            phi = phi + 0.0 * theta_i
-            cone, sd = self.shape_lookup(theta_i, phi, (f"cone{p}", f"sd{p}"))
-            return cone, dr.maximum(sd * sd, V_MIN)
-        return super().geometry(p, theta_i, theta_o, phi)
-
     # -- evaluation ------------------------------------------------------------------------------------
     def lobes_2026(self, theta_i, theta_o, phi, ms=None, weights=None, profiles=None, reflection=None,
                    names=("R", "TT", "TRT", "TRRT", "rest")) -> dict[str, list]:
@@ -727,15 +760,8 @@ class FiberLab2026(NonSeparable):
         f = self.fiber
         return rough_reflection_energy(self.mod.Float64, float(theta_i), f.eta, f.beta, f.alpha, f.microfacets)
 
-    def lobes(self, theta_i, theta_o, phi) -> dict[str, list]:
-        out = self.lobes_2026(theta_i, theta_o, phi)
-        dr.eval(out)
-        return out
-
-    def image_bins(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
-        """The suite's bin averages: this model's own :meth:`image`. The d'Eon family's binned path
-        (inherited through nonsep) evaluates the d'Eon lobes and would drop the simulated energies."""
-        return self.image(theta_i, resolution=resolution, supersample=supersample)
+    def lobes_with(self, theta_i, theta_o, phi, ms=None) -> dict[str, list]:
+        return self.lobes_2026(theta_i, theta_o, phi, ms)
 
     def image(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
         """:meth:`FiberModel.image` with the lobe weights and shapes of this one theta_i (two energy
@@ -841,12 +867,3 @@ class FiberLab2026(NonSeparable):
         r = self.reflection(dr.opaque(F, theta_i, dr.width(TH)), TH, PH)
         r = dr.block_sum(r, k_t * k) * (1.0 / (k_t * k))
         return np.asarray(r, dtype=np.float64).reshape(n_theta, n_phi)
-
-    @public_call
-    def eval(self, wi, wo) -> list:
-        ti, pi_ = angles(wi[0], wi[1], wi[2])
-        to, po = angles(wo[0], wo[1], wo[2])
-        return sum_lobes(self.lobes_2026(ti, to, po - pi_))
-
-    def eval_with_longitudinals(self, theta_i, theta_o, phi, ms) -> list:
-        return sum_lobes(self.lobes_2026(theta_i, theta_o, phi, ms))

@@ -58,7 +58,7 @@ import numpy as np
 from ..errors import FiberlabError
 from ..frame import angles, direction, eta_perp, wrap_pi
 from ..jit_inputs import aligned
-from ..lobes.azimuthal import attenuation, attenuation_residual, azimuthal_shift, azimuthal_variance
+from ..lobes.azimuthal import attenuation, attenuation_residual, azimuthal_shift
 from ..lobes.azimuthal_table import ChannelBands, get_table
 from ..lobes.longitudinal import prepare_longitudinal_sample, sample_longitudinal_prepared
 from ..lobes.nusselt import h_from_phi_r
@@ -109,7 +109,7 @@ def default_scheme(model) -> str:
 
 
 def lobe_geometry(model, p: int, theta_i, theta_o, phi):
-    """(θ_cone, v) of order p as the model defines it (nonsep: non-separable R/TT/TRT)."""
+    """(θ_cone, v) of order p from the model's part (nonsep: non-separable R/TT/TRT), as arrays."""
     cone, v = model.geometry(p, theta_i, theta_o, phi)
     return cone + 0.0 * phi, v + 0.0 * phi
 
@@ -235,7 +235,7 @@ class PdfTables:
         self.scale = Float(np.concatenate([np.ones((K, 1)), scale, np.ones((K, 1))], axis=1).ravel())
         #: node weights of Q_p: P(p | h_k; q) pi_p / nu_p for p = 1 .. P, shape (K, n_nodes, P)
         self.node_weights = np.ascontiguousarray(probs[:, :, 1:P + 1] * scale[:, None, :])
-        terms = [(p, azimuthal_variance(p, model.fiber.beta)) for p in range(1, P + 1)]
+        terms = [(p, model.azimuthal_variance(p)) for p in range(1, P + 1)]
         self.table = get_table(model.fiber.eta, terms, tuple(float(a) for a in PROXY_LEVELS),
                                n_nodes=model.n_nodes, backend=model.backend, node_weights=self.node_weights)
         self.mass = mass
@@ -331,7 +331,8 @@ def pdf_tables(model) -> PdfTables:
     """The :class:`PdfTables` of the model's material, shared by models of the same material (they
     depend on eta, beta, mu_a, the node count and the orders only; a small LRU cache)."""
     f = model.fiber
-    key = (f.eta, f.beta, tuple(f.mu_a), model.n_nodes, orders(model), model.backend, model.Float)
+    variances = tuple(model.azimuthal_variance(p) for p in range(1, orders(model) + 1))
+    key = (f.eta, variances, tuple(f.mu_a), model.n_nodes, orders(model), model.backend, model.Float)
     return _PDF_TABLES.get(key, lambda: PdfTables(model))
 
 
@@ -416,7 +417,7 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
     p_f = Float(p_sel)
     std_n = Float(0.0) * h
     for p in range(1, P + 1):
-        std_n = dr.select(p_sel == p, math.sqrt(azimuthal_variance(p, model.fiber.beta)), std_n)
+        std_n = dr.select(p_sel == p, math.sqrt(model.azimuthal_variance(p)), std_n)
 
     # lane constants: everything the iteration reads is loop state, so that evaluated loops can
     # compress it to the lanes still running
@@ -497,7 +498,7 @@ def sample(model, wi, u, iterations: int = DEFAULT_ITERATIONS, weights: str = "e
             sub = lane
             if len(varying) == 1:       # one iterated order (TT): its lane constants are numbers
                 p1 = varying[0]
-                sub = ((theta_i, p1, float(p1), h, g, math.sqrt(azimuthal_variance(p1, f.beta)) if p1 else 0.0, 0.0)
+                sub = ((theta_i, p1, float(p1), h, g, math.sqrt(model.azimuthal_variance(p1)) if p1 else 0.0, 0.0)
                        + lane[7:10] + (0.0, 1.0))
             state = (start, dr.zeros(UInt32, dr.width(h)), converged_at) + sub
             idx = dr.arange(UInt32, dr.width(h))
@@ -598,7 +599,7 @@ def _node_sum(model, tabs, slow, first, phi, q, Ms, eta_d, eta_s, total):
     P = orders(model)
     x, w = gauss_legendre(model.n_nodes)
     nodes, half_w = Float(x), Float(0.5 * np.asarray(w))
-    variances = {p: azimuthal_variance(p, model.fiber.beta) for p in slow}
+    variances = {p: model.azimuthal_variance(p) for p in slow}
     row = q * (tabs.n_nodes * P)
     _evaluate(total, eta_d, *(() if eta_s is None else (eta_s,)))
 
