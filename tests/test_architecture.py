@@ -4,11 +4,16 @@
         <- lobes <- models (+ sampling) <- {suite, analysis, render}
     simulator <- params/maths only (models may read it: fiberlab2026 tabulates its lobe energies
     from the simulator);  suite -> analysis, never the reverse;
-    Mitsuba only in render/, tools/ and fiberlab/mitsuba.py;  the CLI imported by nobody.
+    Mitsuba only in render/, tools/ and fiberlab/mitsuba.py;  the CLI and fiberlab.mitsuba (entry
+    points) imported by nobody.
 
-The graph is built from the source (an AST walk of src/fiberlab: every ``import`` and ``from ...
-import``, relative ones resolved, those inside functions included), so nothing is imported to check
-it. Each checker is also run on a small fake graph (the negative controls), so that a checker that
+Models are composed, not inherited (:func:`model_inheritance`): a class that sets ``name`` is a
+concrete model and inherits no other concrete model; no code in models/ or sampling/ tests which
+class an object is or which method it has (:func:`class_tests`).
+
+The graph is built from the source (an AST walk of src/fiberlab: every ``import``, ``from ...
+import`` and ``importlib.import_module("fiberlab....")`` of a literal name, relative ones resolved,
+those inside functions included), so nothing is imported to check it. Each checker is also run on a small fake graph (the negative controls), so that a checker that
 silently finds nothing cannot pass.
 """
 from __future__ import annotations
@@ -92,6 +97,9 @@ def build_graph(src: Path = SRC, root: str = ROOT) -> dict[str, list[Import]]:
             if isinstance(node, ast.Import):
                 for a in node.names:
                     out.append(Import(_known(a.name, known) or a.name.split(".")[0], None, node.lineno))
+            elif isinstance(node, ast.Call) and _is_import_module(node):
+                name = node.args[0].value
+                out.append(Import(_known(name, known) or name.split(".")[0], None, node.lineno))
             elif isinstance(node, ast.ImportFrom):
                 base = _resolve(mod, is_package, node.level, node.module)
                 if base == "__future__":
@@ -104,6 +112,13 @@ def build_graph(src: Path = SRC, root: str = ROOT) -> dict[str, list[Import]]:
                         out.append(Import(_known(base, known) or base.split(".")[0], a.name, node.lineno))
         graph[mod] = out
     return graph
+
+
+def _is_import_module(node: ast.Call) -> bool:
+    """``importlib.import_module("literal")`` or ``import_module("literal")``."""
+    f = node.func
+    named = (isinstance(f, ast.Attribute) and f.attr == "import_module") or (isinstance(f, ast.Name) and f.id == "import_module")
+    return named and len(node.args) >= 1 and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)
 
 
 def part(module: str, root: str = ROOT) -> str:
@@ -187,6 +202,8 @@ def forbidden_edges(graph, root: str = ROOT) -> list[str]:
                 continue
             elif dst == "cli":
                 why = "imports the command line (only the command line may)"
+            elif i.target == f"{root}.mitsuba":
+                why = "imports fiberlab.mitsuba (the users' entry point; the package uses render.plugins)"
             elif dst == "tools" and src not in ("cli", "tools"):
                 why = "imports the tools (only the command line may)"
             elif dst == "suite" and src in ("models", "lobes", "sampling", "simulator", "analysis"):
@@ -195,6 +212,80 @@ def forbidden_edges(graph, root: str = ROOT) -> list[str]:
                 why = f"{src or 'the package root'} may import only {', '.join(sorted(ALLOWED[src]))}"
             if why:
                 out.append(f"{mod}:{i.line} -> {i.target}: {why}")
+    return out
+
+
+@dataclass(frozen=True)
+class ClassDef:
+    module: str
+    name: str
+    bases: tuple[str, ...]
+    concrete: bool          # sets ``name = "<string>"`` in its body
+    line: int
+
+
+def _base_name(node) -> str:
+    return node.attr if isinstance(node, ast.Attribute) else getattr(node, "id", "?")
+
+
+def class_defs(src: Path = SRC, root: str = ROOT) -> list[ClassDef]:
+    out = []
+    for mod, path in modules(src, root).items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ClassDef):
+                concrete = any(isinstance(b, ast.Assign) and any(getattr(t, "id", None) == "name" for t in b.targets)
+                               and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)
+                               for b in node.body)
+                out.append(ClassDef(mod, node.name, tuple(_base_name(b) for b in node.bases), concrete, node.lineno))
+    return out
+
+
+def model_inheritance(classes: list[ClassDef]) -> list[str]:
+    """Concrete models (classes setting ``name``) that inherit another concrete model, at any depth."""
+    by_name = {c.name: c for c in classes}
+    out = []
+    for c in classes:
+        if not c.concrete:
+            continue
+        seen, todo = set(), list(c.bases)
+        while todo:
+            b = todo.pop()
+            if b in seen or b not in by_name:
+                continue
+            seen.add(b)
+            if by_name[b].concrete:
+                out.append(f"{c.module}:{c.line} {c.name} inherits the concrete model {b}")
+            todo.extend(by_name[b].bases)
+    return out
+
+
+def _type_test(node) -> bool:
+    """type(x), x.__class__ or isinstance(self, ...) (an expression that tests which class)."""
+    if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "type":
+        return True
+    if isinstance(node, ast.Attribute) and node.attr == "__class__":
+        return True
+    return (isinstance(node, ast.Call) and getattr(node.func, "id", None) in ("isinstance", "issubclass")
+            and node.args and getattr(node.args[0], "id", None) == "self")
+
+
+def class_tests(src: Path = SRC, root: str = ROOT, places=("models", "sampling")) -> list[str]:
+    """Code in ``places`` that tests which class an object is (type(...) or __class__ compared,
+    isinstance(self, ...)) or which method it has (``A.f is B.g``: method identity)."""
+    out = []
+    for mod, path in modules(src, root).items():
+        if part(mod, root) not in places:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Compare):
+                operands = [node.left, *node.comparators]
+                if any(_type_test(o) or (isinstance(o, ast.Attribute) and _type_test(o.value)) for o in operands):
+                    out.append(f"{mod}:{node.lineno} compares a class")
+                elif any(isinstance(op, (ast.Is, ast.IsNot)) for op in node.ops) and \
+                        all(isinstance(o, ast.Attribute) for o in operands):
+                    out.append(f"{mod}:{node.lineno} compares methods by identity")
+            elif isinstance(node, ast.Call) and _type_test(node) and getattr(node.func, "id", None) != "type":
+                out.append(f"{mod}:{node.lineno} tests isinstance(self, ...)")
     return out
 
 
@@ -210,8 +301,8 @@ def test_the_graph_sees_the_package(graph):
     assert {"fiberlab.simulator", "fiberlab.lobes.azimuthal", "fiberlab.models.deon2011",
             "fiberlab.sampling.fixed_point", "fiberlab.cli", "fiberlab.version"} <= set(graph)
     edges = internal_edges(graph)
-    assert "fiberlab.lobes.azimuthal" in edges["fiberlab.models.deon2011"]
-    assert "fiberlab.sampling.fixed_point" in edges["fiberlab.models.deon2011"]
+    assert "fiberlab.lobes.azimuthal" in edges["fiberlab.models.lobe_sum"]
+    assert "fiberlab.sampling.fixed_point" in edges["fiberlab.models.lobe_sum"]
     assert "fiberlab.simulator.tracer" in edges["fiberlab.simulator"]        # relative, module level
     assert "fiberlab.simulator" in edges["fiberlab.cli"]                      # inside a function
     assert "mitsuba" in {i.target for i in graph["fiberlab.render.plugins"]}
@@ -229,7 +320,40 @@ def test_no_forbidden_edge(graph):
     assert forbidden_edges(graph) == []
 
 
+def test_no_concrete_model_inherits_another():
+    classes = class_defs()
+    concrete = {c.name for c in classes if c.concrete}
+    assert {"DEon2011", "NonSeparable", "FiberLab2026", "Chiang2016", "Huang2022"} <= concrete   # the walk sees them
+    assert model_inheritance(classes) == []
+
+
+def test_no_code_tests_which_class_or_method_it_has():
+    assert class_tests() == []
+
+
 # --- negative controls --------------------------------------------------------------------------------
+
+def test_checkers_report_inherited_models_and_class_tests(tmp_path):
+    pkg = tmp_path / "fiberlab"
+    (pkg / "models").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "models" / "__init__.py").write_text("")
+    (pkg / "models" / "a.py").write_text(
+        "class Base:\n    pass\n\nclass A(Base):\n    name = 'a'\n\nclass Mid(A):\n    pass\n\n"
+        "class B(Mid):\n    name = 'b'\n\n    def f(self):\n        if type(self).g is A.g:\n            return 1\n"
+        "        if self.__class__ == A:\n            return 2\n        if B.g is not A.g:\n            return 3\n"
+        "        return isinstance(self, A)\n\nclass C(Base):\n    name = 'c'\n")
+    (pkg / "models" / "b.py").write_text(
+        "import importlib\n\ndef f():\n    return importlib.import_module('fiberlab.mitsuba')\n")
+    (pkg / "mitsuba.py").write_text("")
+    assert model_inheritance(class_defs(tmp_path)) == ["fiberlab.models.a:10 B inherits the concrete model A"]
+    assert class_tests(tmp_path) == ["fiberlab.models.a:14 compares a class", "fiberlab.models.a:16 compares a class",
+                                     "fiberlab.models.a:18 compares methods by identity",
+                                     "fiberlab.models.a:20 tests isinstance(self, ...)"]
+    g = build_graph(tmp_path)
+    assert ("fiberlab.mitsuba", None) in {(i.target, i.name) for i in g["fiberlab.models.b"]}   # the importlib edge
+    assert any("fiberlab.models.b:4 -> fiberlab.mitsuba" in b for b in forbidden_edges(g))
+
 
 def _fake(edges: dict[str, list[tuple[str, str | None]]]) -> dict[str, list[Import]]:
     return {m: [Import(t, n, 1) for t, n in imps] for m, imps in edges.items()}

@@ -21,6 +21,8 @@ from fiberlab.errors import FiberlabError
 from fiberlab.lobes.azimuthal import attenuation, attenuation_residual, residual_energy
 from fiberlab.models.deon2011 import (RESIDUAL_THETA_D_MAX, RESIDUAL_TOLERANCE, DEon2011,
                                       cone_shift, longitudinal_std)
+from fiberlab.models.lobe_parts import Lobe, deon_lobes
+from fiberlab.models.lobe_sum import ProductModel
 from fiberlab.special import gauss_legendre
 
 ETA = 1.55
@@ -107,11 +109,14 @@ def test_white_furnace_converges_to_one_as_lobes_narrow_at_grazing():
     assert max(dev) <= 1e-3
 
 
-class _SharedM(DEon2011):
-    """Every lobe with the same M (TRT's width and cone): isolates N, A and the residual."""
+class _SharedM(ProductModel):
+    """Every lobe with the same M (d'Eon's TRT cone and width): isolates N, A and the residual."""
 
-    def geometry(self, p, theta_i, theta_o, phi):
-        return super().geometry(2, theta_i, theta_o, phi)
+    name = "shared_m"
+
+    def compose(self):
+        lobes = deon_lobes(self.fiber, self.max_order)
+        return {p: Lobe(p, lobes[2].geometry, lobe.azimuthal) for p, lobe in lobes.items()}
 
 
 @pytest.mark.parametrize("beta", [0.02, 0.3])

@@ -155,11 +155,11 @@ def test_trt_geometry_table_matches_the_exact_maps(eta, beta, alpha_deg):
     import drjit as dr
 
     from fiberlab.lobes.nusselt import lobe_geometry
-    from fiberlab.models.nonseparable import V_MIN, _trt_geometry
+    from fiberlab.models.nusselt_parts import V_MIN, trt_geometry
 
     f = fl.Fiber(eta=eta, beta=beta, alpha=fl.deg(alpha_deg))
     t = np.random.default_rng(0).uniform(-1.5, 1.5, 100_000)
-    cone, v = _trt_geometry(f.eta, f.alpha, f.beta).lookup(dr.llvm.Float(t))
+    cone, v = trt_geometry(f.eta, f.alpha, f.beta).lookup(dr.llvm.Float(t))
     ti = dr.llvm.Float64(t)
     ce, ve = lobe_geometry(2, ti, -ti, 0.0 * ti, eta=f.eta, alpha=f.alpha, beta=f.beta, widths="derived")
     dc = np.abs(np.asarray(cone, dtype=np.float64) - np.asarray(ce + 0.0 * ti))

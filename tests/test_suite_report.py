@@ -3,6 +3,7 @@ headless Chromium. The store is built by tests/suite_fixture.py in the contract'
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 import os
 import re
 import shutil
@@ -18,7 +19,9 @@ import fiberlab as fl
 from fiberlab.analysis.bestfit import AzimuthalOnly, fit_separable
 from fiberlab.analysis.metrics import MODELS, model_metrics, sim_images
 from fiberlab.grid import LOBES, LatLong
-from fiberlab.models.deon2011 import DEon2011
+from fiberlab.lobes.longitudinal import longitudinal_scattering
+from fiberlab.models.lobe_parts import Lobe, deon_lobes
+from fiberlab.models.lobe_sum import ProductModel
 
 sys.path.insert(0, str(Path(__file__).parent))
 from suite_fixture import build_store  # noqa: E402
@@ -62,11 +65,26 @@ def test_bestfit_recovers_known_shift_and_width():
     """A d'Eon 2011 image with chosen constant cones and widths (not the model's own) is fitted back."""
     truth = {0: (-0.55, 0.05), 1: (-0.8, 0.035), 2: (-0.35, 0.09)}        # p: (cone, sigma)
 
-    class Synthetic(DEon2011):
-        def geometry(self, p, theta_i, theta_o, phi):
-            if p in truth:
-                return truth[p][0], truth[p][1] ** 2
-            return super().geometry(p, theta_i, theta_o, phi)
+    @dataclass(frozen=True)
+    class Fixed:                 # a lobe part: a constant cone and width
+        cone: float
+        v: float
+        depends_on: frozenset = frozenset()
+
+        def cone_and_variance(self, theta_i, theta_o, phi):
+            return self.cone, self.v
+
+        def longitudinal(self, theta_i, theta_o, phi):
+            return longitudinal_scattering(self.v, self.cone, theta_o)
+
+    class Synthetic(ProductModel):
+        name = "synthetic"
+
+        def compose(self):
+            lobes = deon_lobes(self.fiber, self.max_order)
+            for p, (cone, sigma) in truth.items():
+                lobes[p] = Lobe(p, Fixed(cone, sigma ** 2), lobes[p].azimuthal)
+            return lobes
 
     fib = fl.Fiber(eta=1.55, beta=0.05, alpha=0.0, mu_a=[0.0, 0.3])
     theta_i, grid = 0.6, LatLong(400, 100)

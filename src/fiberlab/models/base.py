@@ -21,9 +21,13 @@ from ..fiber import Fiber, check_resolution, check_theta, distinct_mu_a
 from ..frame import angles
 from ..grid import LOBES, LatLong
 from ..jit_inputs import public_call
+from .options import Option
 
 
-__all__ = ["FiberModel", "sum_lobes"]
+__all__ = ["FiberModel", "sum_lobes", "DTYPE", "BACKEND"]
+
+DTYPE = Option("dtype", str, "float32", "precision of the model's arrays", choices=("float32", "float64"), plugin=False)
+BACKEND = Option("backend", str, "llvm", "Dr.Jit backend (the plugins take Mitsuba's variant's)", plugin=False)
 
 
 def sum_lobes(per_lobe: dict[str, list]) -> list:
@@ -64,17 +68,21 @@ class FiberModel:
     ``fiber.mu_a`` (one per absorption coefficient; an RGB triple gives 3).
     """
 
-    name = "base"
+    #: the model's name (what images record and the registry knows it by); a concrete model sets it,
+    #: the abstract bases (this class, :class:`~fiberlab.models.lobe_sum.ComposedModel`) do not
+    name: str
+    #: the options the constructor (and ``sample``) take, declared once (:mod:`fiberlab.models.options`)
+    options: tuple[Option, ...] = (DTYPE, BACKEND)
+    #: whether the Mitsuba plugin ``fiberlab_<name>`` is registered for it (``fiberlab.mitsuba.register``)
+    plugin: bool = True
     #: lobes this model evaluates explicitly (subset of grid.LOBES, in that order)
     lobe_names: tuple[str, ...] = LOBES
 
     def __init__(self, fiber: Fiber, *, dtype: str = "float32", backend: str = "llvm"):
         if not isinstance(fiber, Fiber):
             raise FiberlabError(f"expected a fiberlab.Fiber, got {type(fiber).__name__}")
-        if dtype not in ("float32", "float64"):
-            raise FiberlabError(f"dtype must be 'float32' or 'float64', got {dtype!r}")
         self.fiber = fiber
-        self.dtype = dtype
+        self.dtype = DTYPE.check(dtype)
         self.mod = _backend.arrays(backend)
         self.Float = self.mod.Float if dtype == "float32" else self.mod.Float64
 

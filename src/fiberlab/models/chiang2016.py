@@ -94,7 +94,8 @@ from ..lobes.quadrature import (broadcast, node_blocks, node_chunk, padded_nodes
                                 sum_over_tabulated_nodes)
 from ..special import TINY_DENOMINATOR, gauss_legendre
 from ..jit_inputs import aligned, public_call
-from .base import FiberModel, sum_lobes
+from .base import BACKEND, DTYPE, FiberModel, sum_lobes
+from .options import Option
 
 __all__ = ["Chiang2016", "lobe_pdf", "sample_near", "pdf_near", "longitudinal_variance", "azimuthal_scale",
            "beta_m_from_beckmann", "beta_n_from_beckmann", "longitudinal_series", "tilt", "logistic",
@@ -207,15 +208,14 @@ def longitudinal_series(sin_a, cos_a, sin_o, cos_o, v: float, flavor: str = "pbr
 
 # --- the model ---------------------------------------------------------------------------------------
 
-def _check_beta(name: str, value) -> float:
-    try:
-        b = float(value)
-    except (TypeError, ValueError):
-        raise FiberlabError(f"{name} must be a number in (0, 1], got {value!r}") from None
-    if not math.isfinite(b) or not (0.0 < b <= 1.0):
-        raise FiberlabError(f"{name} (pbrt's {'longitudinal' if name == 'beta_m' else 'azimuthal'} roughness) "
-                            f"must lie in (0, 1], got {value!r}")
-    return b
+BETA_M = Option("beta_m", float, None, "pbrt's longitudinal roughness; none: from the fiber's Beckmann beta",
+                low=0.0, high=1.0, low_open=True, optional=True)
+BETA_N = Option("beta_n", float, None, "pbrt's azimuthal roughness; none: from the fiber's Beckmann beta",
+                low=0.0, high=1.0, low_open=True, optional=True)
+BESSEL = Option("bessel", str, "accurate", "M's Bessel function: accurate, or pbrt's / Mitsuba's truncated series",
+                choices=BESSEL_MODES)
+N_NODES = Option("n_nodes", int, None, "h-quadrature points of the far field; none: from the azimuthal roughness",
+                 low=1, high=1 << 16, optional=True)
 
 
 class Chiang2016(FiberModel):
@@ -232,6 +232,9 @@ class Chiang2016(FiberModel):
 
     name = "chiang2016"
     lobe_names = ("R", "TT", "TRT", "rest")
+    options = (BETA_M, BETA_N, BESSEL, N_NODES, DTYPE, BACKEND)
+    #: Mitsuba's own ``hair`` renders this model; fiberlab registers no plugin for it
+    plugin = False
 
     def __init__(self, fiber: Fiber, *, beta_m: float | None = None, beta_n: float | None = None,
                  bessel: str = "accurate", n_nodes: int | None = None, dtype: str = "float32",
@@ -240,29 +243,20 @@ class Chiang2016(FiberModel):
         if not fiber.eta > 1.0:
             raise FiberlabError(f"chiang2016 needs eta > 1 (pbrt's azimuthal index sqrt(eta^2 - sin^2)/cos and "
                                 f"the residual term assume a denser fiber), got eta = {fiber.eta}")
-        if bessel not in BESSEL_MODES:
-            raise FiberlabError(f"bessel must be one of {', '.join(BESSEL_MODES)}, got {bessel!r}")
+        bessel = BESSEL.check(bessel)
+        beta_m, beta_n, n_nodes = BETA_M.check(beta_m), BETA_N.check(beta_n), N_NODES.check(n_nodes)
         if not fiber.beta > 0.0 and (beta_m is None or beta_n is None):
             raise FiberlabError("chiang2016 derives beta_m and beta_n from beta > 0 (pbrt's model has no smooth "
                                 f"limit; its widths stop at {BETA_CLAMP[0]}); got beta = {fiber.beta}: give beta > 0 "
                                 "or both beta_m and beta_n")
-        self.beta_m = beta_m_from_beckmann(fiber.beta) if beta_m is None else _check_beta("beta_m", beta_m)
-        self.beta_n = beta_n_from_beckmann(fiber.beta) if beta_n is None else _check_beta("beta_n", beta_n)
+        self.beta_m = beta_m_from_beckmann(fiber.beta) if beta_m is None else beta_m
+        self.beta_n = beta_n_from_beckmann(fiber.beta) if beta_n is None else beta_n
         self.bessel = bessel
         v0 = longitudinal_variance(self.beta_m)
         self.v = (v0, 0.25 * v0, 4.0 * v0, 4.0 * v0)
         self.s = azimuthal_scale(self.beta_n)
         auto = max(70, PANEL_POINTS * math.ceil(1.0 / self.s), 200 if self.s > 0.3 else 0)
-        if n_nodes is None:
-            self.n_nodes = auto
-        else:
-            try:
-                n = int(n_nodes)
-            except (TypeError, ValueError):
-                raise FiberlabError(f"n_nodes must be a positive integer, got {n_nodes!r}") from None
-            if n < 1 or n != n_nodes:
-                raise FiberlabError(f"n_nodes must be a positive integer, got {n_nodes!r}")
-            self.n_nodes = n
+        self.n_nodes = auto if n_nodes is None else n_nodes
         self._nodes = None
 
     # -- helpers ---------------------------------------------------------------------------------------

@@ -51,20 +51,22 @@ from scipy.special import ndtr
 
 from .. import backend as _backend
 from ..fiber import Fiber
+from ..microfacets import DISTRIBUTIONS
 from ..grid import LOBES, LatLong
 from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.longitudinal_moments import NARROW_STD, geometry_from_moments
 from ..lobes.nusselt import TTInverse
-from ..lobes.azimuthal import attenuation, azimuthal_scattering_sum, azimuthal_variance, smooth_reflection_azimuth
+from ..lobes.azimuthal import attenuation, azimuthal_scattering_sum, smooth_reflection_azimuth
 from ..lobes.rough_reflection import rough_reflection, rough_reflection_energy
 from ..special import TINY_DENOMINATOR, gauss_legendre
 from ..simulator import simulate_incidences
 from ..frame import wrap_pi
 from ..lobes.bin_average import azimuthal_columns
 from ..jit_inputs import aligned
-from .base import sub_sample_indices, sub_sample_points
+from .base import BACKEND, DTYPE, sub_sample_indices, sub_sample_points
 from .lobe_parts import Lobe, deon_lobes
-from .lobe_sum import ComposedModel
+from .lobe_sum import ITERATIONS, N_NODES, ComposedModel
+from .options import Option
 from .nusselt_parts import V_MIN, NusseltCone
 
 __all__ = ["FiberLab2026", "SimulatedEnergies", "energy_nodes", "CORE_STEP", "CORE_EDGE", "GRAZING_STEPS", "CUTOFF_NODES", "RAYS_PER_NODE",
@@ -125,6 +127,11 @@ R_IMAGE_PER_BETA, R_IMAGE_MAX_SUB = 4.0, 32
 SAMPLED_ORDERS = 4
 #: nodes of the uniform theta_i table the kernels read (E_p / int N_p, linear between nodes)
 DENSE_NODES = 257
+
+
+#: the microfacet distribution is the fiber's (its R lobe and the simulated energies follow it)
+MICROFACETS_OPTION = Option("microfacets", str, DISTRIBUTIONS[0], "microfacet distribution of the fiber",
+                            choices=DISTRIBUTIONS, applies="fiber")
 
 
 def energy_nodes(alpha: float = 0.0) -> np.ndarray:
@@ -387,6 +394,7 @@ class FiberLab2026(ComposedModel):
 
     name = "fiberlab2026"
     lobe_names = LOBES
+    options = (N_NODES, DTYPE, BACKEND, ITERATIONS, MICROFACETS_OPTION)
 
     def __init__(self, fiber, *, n_nodes: int = 70, dtype: str = "float32", backend: str = "llvm"):
         # max_order = SAMPLED_ORDERS: the lobes use N_p for p <= 3 only (the rest lobe is uniform in
@@ -450,7 +458,7 @@ class FiberLab2026(ComposedModel):
                 out.update(self.table.orders_at([p], phi, dr.cos(td[p])))
         for p in quad:
             if p != 1:
-                out[p] = azimuthal_scattering_sum([(p, azimuthal_variance(p, f.beta), None)], phi, td[p], f.eta,
+                out[p] = azimuthal_scattering_sum([(p, self.azimuthal_variance(p), None)], phi, td[p], f.eta,
                                                   list(f.mu_a), self.n_nodes)
         n_tt, ratio = self.shape_lookup(theta_i, phi, ("n1", "ratio2"))
         out[1] = [n_tt] * n
@@ -469,7 +477,7 @@ class FiberLab2026(ComposedModel):
         full = lambda n, x: dr.opaque(F64, float(x), n)             # noqa: E731
         out = {0: [np.asarray(smooth_reflection_azimuth(ph, full(dr.width(ph), tds[0]), f.eta), dtype=np.float64)] * n_mu}
         for p in (1, 2, 3):
-            vals = azimuthal_scattering_sum([(p, azimuthal_variance(p, f.beta), None)], ph, full(dr.width(ph), tds[p]),
+            vals = azimuthal_scattering_sum([(p, self.azimuthal_variance(p), None)], ph, full(dr.width(ph), tds[p]),
                                             f.eta, list(f.mu_a), self.n_nodes)
             out[p] = [np.asarray(v, dtype=np.float64) for v in vals]
         xs, ws = gauss_legendre(self.n_nodes)
@@ -613,7 +621,7 @@ class FiberLab2026(ComposedModel):
         # TRT: d'Eon's N at theta_d,TRT on fine columns (exact column integrals), its bin powers
         n_cols = SHAPE_PHI * RATIO_SUB
         td = self.profile_theta_d(t)[2]
-        cols = azimuthal_columns([(2, azimuthal_variance(2, f.beta), None)], td, n_cols, f.eta, list(f.mu_a),
+        cols = azimuthal_columns([(2, self.azimuthal_variance(2), None)], td, n_cols, f.eta, list(f.mu_a),
                                  self.n_nodes) * (2.0 * math.pi / n_cols)          # (T, n_cols, channel)
         tot = cols.sum(axis=1, keepdims=True)
         shape = np.where(tot > TINY_DENOMINATOR, cols / np.maximum(tot, TINY_DENOMINATOR), 1.0 / n_cols).mean(axis=2)
@@ -835,7 +843,7 @@ class FiberLab2026(ComposedModel):
                 f = self.fiber
                 td = self.profile_theta_d(theta_i)[2]
                 if k > 1:
-                    n_trt = azimuthal_columns([(2, azimuthal_variance(2, f.beta), None)], td, cols.size, f.eta,
+                    n_trt = azimuthal_columns([(2, self.azimuthal_variance(2), None)], td, cols.size, f.eta,
                                               list(f.mu_a), self.n_nodes)[0]
                     n_trt = [n_trt[:, c_] for c_ in range(n_mu)]
                 else:

@@ -65,11 +65,12 @@ from ..grid import LOBES, bin_index
 from ..lobes.rough_interface import (dot, facet_weight, half_vector_reflection, half_vector_refraction,
                                      jacobian_reflection, jacobian_refraction, reflect, refract,
                                      sample_facet, scattered_density, shading_frame)
-from ..microfacets import ndf, smith_g1
+from ..microfacets import DISTRIBUTIONS, ndf, smith_g1
 from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR
 from ..jit_inputs import public_call
-from .base import FiberModel
+from .base import BACKEND, DTYPE, FiberModel
+from .options import Option
 
 __all__ = ["Huang2022", "radical_inverse", "PRIMES"]
 
@@ -121,6 +122,18 @@ class _Path:
         self.i, self.frame, self.cg, self.sg, self.inside, self.T, self.L = i, frame, cg, sg, inside, T, L
 
 
+MAX_ORDER = Option("max_order", int, 4, "highest internal order evaluated (TRRT and above fill the rest lobe)",
+                   low=1, high=8)
+SPACING = Option("spacing", float, 0.5, "node spacing in h in units of beta", low=0.0, high=4.0, low_open=True,
+                 plugin=False)
+N_MIN = Option("n_min", int, 256, "fewest quadrature nodes in h", low=4, high=1 << 16, plugin=False)
+N_MAX = Option("n_max", int, 2048, "most quadrature nodes in h (>= n_min)", low=4, high=1 << 16, plugin=False)
+ENERGY_COMPENSATION = Option("energy_compensation", bool, False, "Cycles-style compensation of the facets' "
+                             "single-scattering loss")
+MICROFACETS = Option("microfacets", str, DISTRIBUTIONS[0], "microfacet distribution of the fiber",
+                     choices=DISTRIBUTIONS, applies="fiber")
+
+
 class Huang2022(FiberModel):
     """The microfacet fiber model of Huang, Hullin & Hanika 2022 (module docstring).
 
@@ -131,6 +144,7 @@ class Huang2022(FiberModel):
 
     name = "huang2022"
     sample_dimensions = 3
+    options = (MAX_ORDER, SPACING, N_MIN, N_MAX, ENERGY_COMPENSATION, DTYPE, BACKEND, MICROFACETS)
 
     def __init__(self, fiber, *, max_order: int = 4, spacing: float = 0.5, n_min: int = 256, n_max: int = 2048,
                  energy_compensation: bool = False, dtype: str = "float32", backend: str = "llvm"):
@@ -139,19 +153,13 @@ class Huang2022(FiberModel):
             raise FiberlabError(f"huang2022 needs eta > 1 (a fiber denser than its medium), got {fiber.eta}")
         if not fiber.beta > 0.0:
             raise FiberlabError(f"huang2022 needs beta > 0 (a smooth fiber has no microfacet lobe), got {fiber.beta}")
-        self.max_order = _int_option("max_order", max_order, 1, 8)
-        try:
-            spacing = float(spacing)
-        except (TypeError, ValueError):
-            raise FiberlabError(f"spacing must be a number in (0, 4], got {spacing!r}") from None
-        if not (0.0 < spacing <= 4.0):
-            raise FiberlabError(f"spacing (node spacing in units of beta) must be in (0, 4], got {spacing!r}")
-        self.spacing = spacing
-        self.n_min = _int_option("n_min", n_min, 4, 1 << 16)
-        self.n_max = _int_option("n_max", n_max, self.n_min, 1 << 16)
-        if not isinstance(energy_compensation, (bool, np.bool_)):
-            raise FiberlabError(f"energy_compensation must be True or False, got {energy_compensation!r}")
-        self.energy_compensation = bool(energy_compensation)
+        self.max_order = MAX_ORDER.check(max_order)
+        self.spacing = spacing = SPACING.check(spacing)
+        self.n_min = N_MIN.check(n_min)
+        self.n_max = N_MAX.check(n_max)
+        if self.n_max < self.n_min:
+            raise FiberlabError(f"n_max must be >= n_min = {self.n_min}, got {n_max!r}")
+        self.energy_compensation = ENERGY_COMPENSATION.check(energy_compensation)
         self.n_nodes = int(min(max(math.ceil(math.pi / (spacing * fiber.beta)), self.n_min), self.n_max))
         # digits of the radical inverses: enough for every node index
         self._digits = [max(1, math.ceil(math.log(self.n_max) / math.log(b)) + 1) for b in PRIMES]
@@ -563,13 +571,3 @@ def _sum(S: dict) -> list:
     for chans in S.values():
         total = list(chans) if total is None else [a + b for a, b in zip(total, chans)]
     return total
-
-
-def _int_option(name, value, lo, hi) -> int:
-    try:
-        v = int(value)
-    except (TypeError, ValueError):
-        raise FiberlabError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}") from None
-    if v != value or not lo <= v <= hi:
-        raise FiberlabError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
-    return v

@@ -32,11 +32,12 @@ from ..lobes.azimuthal import (attenuation_residual, azimuthal_scattering_sum, r
 from ..lobes.azimuthal_table import get_table
 from ..sampling import fixed_point
 from ..special import gauss_legendre
-from .base import FiberModel, sum_lobes
+from .base import BACKEND, DTYPE, FiberModel, sum_lobes
 from .lobe_parts import AzimuthalProfile, Lobe, LongitudinalGeometry
+from .options import Option
 
 __all__ = ["ComposedModel", "ProductModel", "auto_max_order", "AZIMUTHAL", "RESIDUAL_TOLERANCE",
-           "RESIDUAL_THETA_D_MAX", "AUTO_ORDER_RANGE"]
+           "RESIDUAL_THETA_D_MAX", "AUTO_ORDER_RANGE", "N_NODES", "MAX_ORDER", "AZIMUTHAL_OPTION", "ITERATIONS"]
 
 #: ways of evaluating N_p: tabulated once per material (default) or by quadrature at every call
 AZIMUTHAL = ("table", "quadrature")
@@ -47,6 +48,17 @@ RESIDUAL_TOLERANCE = 1e-4
 RESIDUAL_THETA_D_MAX = 1.4
 #: range of the automatic max_order
 AUTO_ORDER_RANGE = (4, 64)
+
+
+N_NODES = Option("n_nodes", int, 70, "Gauss-Legendre nodes of the azimuthal integrals in h (the paper's 70)",
+                 low=2, high=2000)
+MAX_ORDER = Option("max_order", int, None, "last explicit order of the rest lobe; none: the smallest that leaves "
+                   "<= 1e-4 of the power to the closed-form remainder", low=3, high=500, optional=True)
+AZIMUTHAL_OPTION = Option("azimuthal", str, "table", "N_p from a table built once per material, or by the "
+                          "h-quadrature at every call (the reference)", choices=AZIMUTHAL, plugin=False)
+ITERATIONS = Option("iterations", int, fixed_point.DEFAULT_ITERATIONS, "cap of the fixed-point sampler's updates "
+                    "(the paper's Fig. 7; the default explicit scheme does not iterate)",
+                    low=1, high=fixed_point.MAX_ITERATIONS, applies="sample")
 
 
 @functools.lru_cache(maxsize=64)
@@ -87,20 +99,6 @@ def auto_max_order(Float64, eta: float, mu_a: tuple, n_nodes: int) -> int:
     return hi
 
 
-def _int_in_range(name: str, value, lo: int, hi: int, why: str = "") -> int:
-    if isinstance(value, bool):
-        raise FiberlabError(f"{name} must be an integer, got {value!r}")
-    try:
-        v = int(value)
-    except (TypeError, ValueError):
-        raise FiberlabError(f"{name} must be an integer, got {value!r}") from None
-    if v != value:
-        raise FiberlabError(f"{name} must be an integer, got {value!r}")
-    if not lo <= v <= hi:
-        raise FiberlabError(f"{name} must be in [{lo}, {hi}] {why}".rstrip() + f", got {v}")
-    return v
-
-
 class ComposedModel(FiberModel):
     """A model whose orders are lobe parts, sampled by the fixed-point sampler (module docstring).
 
@@ -112,11 +110,11 @@ class ComposedModel(FiberModel):
     """
 
     lobe_names = LOBES
+    options = (N_NODES, MAX_ORDER, AZIMUTHAL_OPTION, DTYPE, BACKEND, ITERATIONS)
 
     def __init__(self, fiber, *, n_nodes: int = 70, max_order: int | None = None, azimuthal: str = "table",
                  dtype: str = "float32", backend: str = "llvm"):
-        if azimuthal not in AZIMUTHAL:
-            raise FiberlabError(f"azimuthal must be one of {AZIMUTHAL}, got {azimuthal!r}")
+        azimuthal = AZIMUTHAL_OPTION.check(azimuthal)
         super().__init__(fiber, dtype=dtype, backend=backend)
         self.azimuthal = azimuthal
         self.backend = backend
@@ -131,10 +129,10 @@ class ComposedModel(FiberModel):
             raise FiberlabError(
                 f"{self.name} needs beta > 0 (its lobe widths are proportional to beta; got beta = {f.beta}); "
                 "use a small positive roughness such as 1e-3")
-        self.n_nodes = _int_in_range("n_nodes", n_nodes, 2, 2000)
+        self.n_nodes = N_NODES.check(n_nodes)
+        max_order = MAX_ORDER.check(max_order)
         self.max_order = (auto_max_order(self.mod.Float64, f.eta, tuple(float(m) for m in f.mu_a), self.n_nodes)
-                          if max_order is None
-                          else _int_in_range("max_order", max_order, 3, 500, "(R..TRRT are explicit)"))
+                          if max_order is None else max_order)
         self.lobe_table = self._checked(self.compose())
 
     # -- the parts ----------------------------------------------------------------------------------

@@ -32,11 +32,15 @@ h-quadrature at every evaluation and the 12-step solve: the reference).
 """
 from __future__ import annotations
 
-from ..errors import FiberlabError
 from ..grid import LOBES
 from ..lobes.nusselt import TT_NEWTON_STEPS, WIDTHS, TTInverse
 from .lobe_parts import Lobe, deon_lobes
 from .lobe_sum import ProductModel
+from .options import Option
+
+#: the two readings of the paper's widths (module docstring)
+WIDTHS_OPTION = Option("widths", str, "derived", "lobe widths of R, TT, TRT: derived from the maps, or as printed",
+                       choices=WIDTHS)
 from .nusselt_parts import V_MIN, NusseltCone
 
 __all__ = ["NonSeparable", "WIDTHS", "V_MIN", "TT_NEWTON_STEPS"]
@@ -56,12 +60,11 @@ class NonSeparable(ProductModel):
 
     name = "nonsep"
     lobe_names = LOBES
+    options = (WIDTHS_OPTION,) + ProductModel.options
 
     def __init__(self, fiber, *, widths: str = "derived", n_nodes: int = 70, max_order: int | None = None,
                  azimuthal: str = "table", dtype: str = "float32", backend: str = "llvm"):
-        if widths not in WIDTHS:
-            raise FiberlabError(f"widths must be one of {WIDTHS}, got {widths!r}")
-        self.widths = widths
+        self.widths = WIDTHS_OPTION.check(widths)
         super().__init__(fiber, n_nodes=n_nodes, max_order=max_order, azimuthal=azimuthal, dtype=dtype,
                          backend=backend)
 
