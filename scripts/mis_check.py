@@ -22,7 +22,7 @@ reps = 8
 LIGHT = sys.argv[5] if len(sys.argv) > 5 else "env"
 mat = S.HairMaterial(beta=beta, alpha_deg=alpha, eumelanin=0.3, pheomelanin=0.0)
 base = S.scene_dict("straight", model, LIGHT, material=mat, strands=400, res=(48, 48))
-if model != "chiang":
+if model != "chiang2016":
     import fiberlab.mitsuba as fm
 
     fm.prepare(base)

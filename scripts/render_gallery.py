@@ -19,7 +19,7 @@ for scene in S.SCENES:
     row = []
     for light in ("env", "area"):
         t0 = time.time()
-        img = S.render(S.load_scene(scene, "chiang", light, res=res, material=material), spp, seed=0)
+        img = S.render(S.load_scene(scene, "chiang2016", light, res=res, material=material), spp, seed=0)
         print(f"{scene} {light}: {time.time() - t0:.1f} s", flush=True)
         row.append(S.to_srgb8(img))
     tiles.append(np.concatenate(row, axis=1))
@@ -28,10 +28,8 @@ from PIL import Image  # noqa: E402
 
 # 256 adaptive colours keep the doc image under 200 KB (the full-colour PNG is ~330 KB)
 Image.fromarray(gallery).quantize(256, dither=Image.Dither.FLOYDSTEINBERG).save(out / "render_scenes.png", optimize=True)
-models, note = S.compare_models()
-if note:
-    print("note:", note)
+models = S.COMPARE_MODELS
 panels = S.compare_panels("wavy", models, ("env", "area"), spp=spp, seed=0, res=res, material=material)
-labels = {(l, m): S.compare_label(m, l, material, spp, stand_in=bool(note)) for l in ("env", "area") for m in models}
+labels = {(l, m): S.compare_label(m, l, material, spp) for l in ("env", "area") for m in models}
 S.write_compare(out / "render_fig8.png", panels, models, ("env", "area"), labels=labels)
 print("wrote", out / "render_scenes.png", out / "render_fig8.png")

@@ -169,9 +169,12 @@ def test_random_and_grazing_incidence_is_finite(mi, name, n):
     ({"type": "fiberlab_nonsep", "eumelanin": 1.0, "sigma_a": {"type": "rgb", "value": 0.5}}, "either"),
     ({"type": "fiberlab_nonsep", "eumelanin": -1.0}, "melanin"),
     ({"type": "fiberlab_nonsep", "iterations": 0}, "iterations"),
-    ({"type": "fiberlab_nonsep", "microfacets": "ggx"}, "huang2022 only"),
-    ({"type": "fiberlab_huang2022", "iterations": 6}, "not an option"),
-    ({"type": "fiberlab_huang2022", "n_nodes": 70}, "not an option"),
+    ({"type": "fiberlab_nonsep", "microfacets": "ggx"}, "microfacets is not a parameter of fiberlab_nonsep"),
+    ({"type": "fiberlab_huang2022", "iterations": 6}, "not a parameter"),
+    ({"type": "fiberlab_huang2022", "n_nodes": 70}, "not a parameter"),
+    ({"type": "fiberlab_nonsep", "azimuthal": "quadrature"}, "not a parameter"),     # declared plugin=False
+    ({"type": "fiberlab_deon2011", "colour": 1.0}, "its parameters: eta, beta"),
+    ({"type": "fiberlab_nonsep", "n_nodes": 2.5}, "n_nodes"),
     ({"type": "fiberlab_huang2022", "microfacets": "phong"}, "microfacets"),
     ({"type": "fiberlab_huang2022", "max_order": 0}, "max_order"),
     ({"type": "fiberlab_huang2022", "energy_compensation": 1}, "energy_compensation"),
@@ -277,3 +280,16 @@ def test_a_plugin_error_reaches_the_user_as_one_line(mi, monkeypatch):
     with pytest.raises(FiberlabError) as e:
         flm.load_dict(dict(bad))
     assert len(str(e.value).splitlines()) == 1 and "beta must be >= 0" in str(e.value)
+
+
+def test_the_docs_parameter_tables_are_the_declarations(mi):
+    """docs/plugins.md's tables are what the plugins take: the material and each model's declared
+    plugin options (regenerate with fiberlab.render.plugins.parameters_markdown())."""
+    from pathlib import Path
+
+    from fiberlab.render.plugins import parameters_markdown
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "plugins.md").read_text()
+    block = page.split("<!-- parameters: begin -->\n", 1)[1].split("<!-- parameters: end -->", 1)[0]
+    assert block == parameters_markdown()
+

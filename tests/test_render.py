@@ -1,7 +1,6 @@
 """Hair rendering in Mitsuba 3 (fiberlab.render.scenes, ``fiberlab render``): the white furnace, finite
 images, determinism per seed, the Fig. 8 layout, the CLI's errors.
 
-Tests that need the fiberlab BSDF plugins (``fiberlab.mitsuba``) are skipped where they cannot be imported.
 Images are tiny (24-48 px) and use few strands: the whole file runs in ~1 min on two shared cores.
 """
 from __future__ import annotations
@@ -22,11 +21,6 @@ mi = pytest.importorskip("mitsuba")
 PLUGIN_MODELS = ("nonsep", "deon2011")
 
 
-def need_model(model: str) -> None:
-    if model != "chiang":
-        pytest.importorskip("fiberlab.mitsuba")
-
-
 @pytest.fixture(autouse=True)
 def _cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("FIBERLAB_CACHE", str(tmp_path_factory.getbasetemp() / "render-cache"))
@@ -39,7 +33,7 @@ FURNACE = dict(scene="straight", light="constant", strands=600, res=(32, 32))
 def coverage(**options) -> np.ndarray:
     """Fraction of each pixel covered by hair: with max_depth = 1 the path tracer returns only the
     emission seen directly, so a pixel of radiance 1 - c under the unit environment is c covered."""
-    img = S.render(S.load_scene(model="chiang", max_depth=1, **{**FURNACE, **options}), 16, seed=11)
+    img = S.render(S.load_scene(model="chiang2016", max_depth=1, **{**FURNACE, **options}), 16, seed=11)
     return 1.0 - img[..., 0]
 
 
@@ -50,14 +44,13 @@ def hair_pixels():
     return mask
 
 
-@pytest.mark.parametrize("model", ["chiang", *PLUGIN_MODELS])
+@pytest.mark.parametrize("model", ["chiang2016", *PLUGIN_MODELS])
 def test_white_furnace_conserves_energy(model, hair_pixels):
     """Non-absorbing hair (sigma_a = 0) inside a uniform white environment (radiance 1), no other
     light: every pixel, hair or not, must render to 1 (energy conservation through all the multiple
     scattering between fibers; max_depth 256 so truncation loses < 0.1 %, see the control test).
     Noise: the mean over the >= 150 fully covered pixels at 128 spp has a standard error of ~0.003
     (measured below and asserted < 0.005), so 2 % is > 4 sigma."""
-    need_model(model)
     mat = S.HairMaterial(sigma_a=(0.0, 0.0, 0.0))
     img = S.render(S.load_scene(model=model, material=mat, max_depth=256, **FURNACE), 128, seed=5)
     assert np.all(np.isfinite(img))
@@ -74,10 +67,10 @@ def test_furnace_controls_can_fail(hair_pixels):
     scattering alone, max_depth 2, falls short of 1 by more than the tolerance) and the measurement
     sees absorption (sigma_a = 0.5 per radius darkens it far below 1)."""
     lossless = S.HairMaterial(sigma_a=(0.0, 0.0, 0.0))
-    single = S.render(S.load_scene(model="chiang", material=lossless, max_depth=2, **FURNACE), 64, seed=5)
+    single = S.render(S.load_scene(model="chiang2016", material=lossless, max_depth=2, **FURNACE), 64, seed=5)
     short = 1.0 - single[hair_pixels].mean()
     assert short > 0.03, f"single scattering already gives {1 - short:.4f}: multiple scattering is not tested"
-    absorbing = S.render(S.load_scene(model="chiang", material=S.HairMaterial(sigma_a=(0.5, 0.5, 0.5)),
+    absorbing = S.render(S.load_scene(model="chiang2016", material=S.HairMaterial(sigma_a=(0.5, 0.5, 0.5)),
                                       max_depth=64, **FURNACE), 32, seed=5)
     assert absorbing[hair_pixels].mean() < 0.85
 
@@ -86,16 +79,15 @@ def test_furnace_controls_can_fail(hair_pixels):
 @pytest.mark.parametrize("scene", S.SCENES)
 def test_every_scene_and_light_renders_finite_visible_hair(scene):
     for light in ("env", "area", "point"):
-        img = S.render(S.load_scene(scene, "chiang", light, strands=300, res=(24, 24)), 4, seed=1)
+        img = S.render(S.load_scene(scene, "chiang2016", light, strands=300, res=(24, 24)), 4, seed=1)
         assert img.shape == (24, 24, 3)
         assert np.all(np.isfinite(img)) and img.min() >= 0, (scene, light)
         if light != "env":      # only the hair (and the ball) reflect the key light: it must be lit
             assert (img.max(axis=2) > 0.02).mean() > 0.05, f"{scene}/{light}: hair not visible"
 
 
-@pytest.mark.parametrize("model", ["chiang", *PLUGIN_MODELS])
+@pytest.mark.parametrize("model", ["chiang2016", *PLUGIN_MODELS])
 def test_linear_curves_and_every_model_render_finite(model):
-    need_model(model)
     img = S.render(S.load_scene("wavy", model, "env+area", strands=200, res=(24, 24), curve="linear"), 4, seed=2)
     assert np.all(np.isfinite(img)) and img.min() >= 0 and img.max() > 0
 
@@ -103,7 +95,7 @@ def test_linear_curves_and_every_model_render_finite(model):
 def test_same_seed_same_image_different_seed_different(monkeypatch):
     monkeypatch.setattr(S, "_PASS_SAMPLES", 24 * 24 * 3)          # 8 spp -> passes of 3, 3, 2
     assert S.pass_plan(8, (24, 24)) == [3, 3, 2]
-    scene = S.load_scene("curly", "chiang", "env+area", strands=300, res=(24, 24))
+    scene = S.load_scene("curly", "chiang2016", "env+area", strands=300, res=(24, 24))
     a, b = S.render(scene, 8, seed=3), S.render(scene, 8, seed=3)
     c = S.render(scene, 8, seed=4)
     assert np.array_equal(a, b)
@@ -116,59 +108,78 @@ def test_same_seed_same_image_different_seed_different(monkeypatch):
 def test_progress_reports_every_pass(monkeypatch):
     monkeypatch.setattr(S, "_PASS_SAMPLES", 16 * 16 * 2)
     calls = []
-    S.render(S.load_scene("straight", "chiang", "point", strands=100, res=(16, 16)), 5, seed=0,
+    S.render(S.load_scene("straight", "chiang2016", "point", strands=100, res=(16, 16)), 5, seed=0,
              progress=lambda d, t: calls.append((d, t)))
     assert calls == [(2, 5), (4, 5), (5, 5)]
 
 
 # ---- materials and models --------------------------------------------------------------------------
-def test_bsdf_dict_maps_the_material_to_mitsubas_hair():
+def test_bsdf_dict_maps_the_material_to_mitsubas_hair_with_the_librarys_roughness():
+    """beta is the Beckmann RMS slope here too: hair's pbrt roughnesses are the library chiang2016's
+    (derived from beta), not beta itself (negative control: beta passed raw differs)."""
+    from fiberlab import Fiber, deg, models
+
     m = S.HairMaterial(eta=1.6, beta=0.25, alpha_deg=3.0, eumelanin=1.1, pheomelanin=0.2)
-    d = S.bsdf_dict("chiang", m)
-    assert d == {"type": "hair", "longitudinal_roughness": 0.25, "azimuthal_roughness": 0.25, "scale_tilt": 3.0,
-                 "int_ior": 1.6, "ext_ior": 1.0, "eumelanin": 1.1, "pheomelanin": 0.2}
-    d = S.bsdf_dict("chiang", S.HairMaterial(sigma_a=(0.1, 0.2, 0.3)))
+    d = S.bsdf_dict("chiang2016", m)
+    lib = models.get("chiang2016", Fiber(eta=1.6, beta=0.25, alpha=deg(3.0)))
+    assert d == {"type": "hair", "longitudinal_roughness": lib.beta_m, "azimuthal_roughness": lib.beta_n,
+                 "scale_tilt": 3.0, "int_ior": 1.6, "ext_ior": 1.0, "eumelanin": 1.1, "pheomelanin": 0.2}
+    assert abs(d["longitudinal_roughness"] - 0.25) > 0.01 and abs(d["azimuthal_roughness"] - 0.25) > 0.01
+    given = S.bsdf_dict("chiang2016", m, {"beta_m": 0.3, "beta_n": 0.4})
+    assert (given["longitudinal_roughness"], given["azimuthal_roughness"]) == (0.3, 0.4)
+    d = S.bsdf_dict("chiang2016", S.HairMaterial(sigma_a=(0.1, 0.2, 0.3)))
     assert d["sigma_a"] == {"type": "rgb", "value": [0.1, 0.2, 0.3]} and "eumelanin" not in d
     mi.load_dict(d)                                                    # Mitsuba accepts it
 
 
 @pytest.mark.parametrize("model", PLUGIN_MODELS)
 def test_plugin_dicts(model):
-    if S.plugins_available():
-        d = S.bsdf_dict(model, S.HairMaterial(iterations=3))
-        assert d["type"] == "fiberlab_" + model and d["alpha"] == 2.0 and d["iterations"] == 3
-        assert ("widths" in d) == (model == "nonsep")
-        mi.load_dict(d)
-    else:
-        with pytest.raises(FiberlabError, match="fiberlab Mitsuba plugins are not available"):
-            S.bsdf_dict(model)
+    opts = {"iterations": 3, **({"widths": "printed"} if model == "nonsep" else {})}
+    d = S.bsdf_dict(model, S.HairMaterial(), opts)
+    assert d["type"] == "fiberlab_" + model and d["alpha"] == 2.0 and d["iterations"] == 3
+    assert d.get("widths") == ("printed" if model == "nonsep" else None)
+    mi.load_dict(d)
+    with pytest.raises(FiberlabError, match="has no option 'spacing'"):
+        S.bsdf_dict(model, S.HairMaterial(), {"spacing": 0.5})
 
 
 def test_ggx_fibers_render_with_huang2022_and_are_refused_elsewhere():
     ggx = S.HairMaterial(microfacets="ggx")
-    if S.plugins_available():
-        d = S.bsdf_dict("huang2022", ggx)
+    for model in ("huang2022", "fiberlab2026"):                    # the models that declare a distribution
+        d = S.bsdf_dict(model, ggx)
         assert d["microfacets"] == "ggx"
-        mi.load_dict(d)                                                # the plugin takes it
-        assert "microfacets" not in S.bsdf_dict("huang2022", S.HairMaterial())      # Beckmann: the default
-    for model in ("chiang", "nonsep", "deon2011", "fiberlab2026"):
-        with pytest.raises(FiberlabError, match="huang2022's plugin only"):
+        assert "microfacets" not in S.bsdf_dict(model, S.HairMaterial())      # Beckmann: the default
+    mi.load_dict(S.bsdf_dict("huang2022", ggx))                    # the plugin takes it
+    for model in ("chiang2016", "nonsep", "deon2011"):
+        with pytest.raises(FiberlabError, match="renders Beckmann fibers"):
             S.bsdf_dict(model, ggx)
 
 
-@pytest.mark.parametrize("bad", [dict(eta=1.0), dict(beta=0), dict(beta=float("nan")), dict(alpha_deg=60),
+@pytest.mark.parametrize("bad", [dict(eta=0.0), dict(beta=-0.1), dict(beta=float("nan")), dict(alpha_deg=60),
                                  dict(eumelanin=-1), dict(sigma_a=(1, 2)), dict(sigma_a=(0, -1, 0)),
-                                 dict(widths="wide"), dict(iterations=0), dict(microfacets="phong")])
+                                 dict(microfacets="phong"), dict(eta="x")])
 def test_bad_materials_are_refused(bad):
     with pytest.raises(FiberlabError):
         S.HairMaterial(**bad)
+
+
+@pytest.mark.parametrize("model, material, options", [
+    ("nonsep", dict(eta=1.0), {}), ("nonsep", dict(beta=0.0), {}), ("chiang2016", dict(beta=0.0), {}),
+    ("nonsep", {}, {"widths": "wide"}), ("nonsep", {}, {"iterations": 0}), ("deon2011", {}, {"widths": "printed"}),
+    ("chiang2016", {}, {"bessel": "pbrt"})])
+def test_a_material_or_option_the_model_cannot_take_is_refused_before_rendering(model, material, options):
+    """The material is the Fiber's rules (eta 1 and beta 0 are fibers); the model's own bounds and its
+    declared options are the model's: refused when the scene is built (loading builds the model)."""
+    with pytest.raises(FiberlabError):
+        S.load_scene("straight", model, "point", strands=20, res=(8, 8), material=S.HairMaterial(**material),
+                     model_options=options)
 
 
 def test_bad_scene_options_are_refused(tmp_path):
     for kwargs in (dict(scene="afro"), dict(model="marschner"), dict(light="sun"), dict(light="env+constant"),
                    dict(res=(0, 0)), dict(max_depth=0), dict(curve="nurbs"), dict(strands=0)):
         with pytest.raises(FiberlabError):
-            S.scene_dict(**{"model": "chiang", **kwargs})
+            S.scene_dict(**{"model": "chiang2016", **kwargs})
     with pytest.raises(FiberlabError):
         S.pass_plan(0, (8, 8))
 
@@ -213,9 +224,7 @@ def test_compare_layout_has_two_models_by_two_lights(tmp_path):
     img = np.array(mi.Bitmap(str(out)))
     lh = img.shape[0] // 2 - 32                       # the title strips, as tall as the wrapped labels
     assert lh >= S.COMPARE_LABEL_HEIGHT and img.shape == (2 * (32 + lh), 2 * 40, 3)
-    cols, note = S.compare_models()
-    if note:
-        assert "not available" in r.stderr
+    cols = S.COMPARE_MODELS
     # each panel is the render of its (light, model) alone, same seed and spp
     for row, light in enumerate(("env", "area")):
         for col, model in enumerate(cols):
@@ -253,7 +262,7 @@ def test_cli_renders_png_and_exr_of_a_hair_file(tmp_path):
     hair = hair_patch("wavy", strands=150, seed=2)
     write_hair_strands(tmp_path / "user.hair", hair)
     png, exr = tmp_path / "h.png", tmp_path / "h.exr"
-    common = ["render", "--model", "chiang", "--light", "area", "--spp", "4", "--res", "32x24",
+    common = ["render", "--model", "chiang2016", "--light", "area", "--spp", "4", "--res", "32x24",
               "--hair", str(tmp_path / "user.hair"), "--hair-up", "y"]
     r = run_cli(*common, "-o", str(png))
     assert r.returncode == 0, r.stderr
@@ -282,7 +291,7 @@ def test_cli_renders_png_and_exr_of_a_hair_file(tmp_path):
 ])
 def test_cli_bad_input_is_a_one_line_error(args, needle, tmp_path):
     (tmp_path / "garbage.hair").write_bytes(b"HAIR" + bytes(range(200)))
-    base = {"--model": "chiang", "--spp": "1", "--res": "8x8", "--strands": "20", "-o": "out.png"}
+    base = {"--model": "chiang2016", "--spp": "1", "--res": "8x8", "--strands": "20", "-o": "out.png"}
     opts = dict(zip(args[::2], args[1::2]))
     full = [x for k, v in {**base, **opts}.items() for x in (k, v)]
     r = run_cli("render", *full, cwd=tmp_path)
@@ -291,15 +300,8 @@ def test_cli_bad_input_is_a_one_line_error(args, needle, tmp_path):
     assert not (tmp_path / "out.png").exists()
 
 
-def test_cli_plugin_models_without_plugins_say_so(tmp_path):
-    if S.plugins_available():
-        pytest.skip("the fiberlab plugins are installed")
-    r = run_cli("render", "--model", "nonsep", "--spp", "1", "--res", "8x8", "-o", str(tmp_path / "x.png"))
-    assert r.returncode == 2 and "plugins are not available" in r.stderr.replace("\n", " ")
-
-
 def test_ball_head_sphere_sits_just_inside_the_roots():
-    d = S.scene_dict("ball", "chiang", "point", strands=400, res=(8, 8))
+    d = S.scene_dict("ball", "chiang2016", "point", strands=400, res=(8, 8))
     hair = S.scene_strands("ball", 400, seed=0)
     c, r = np.array(d["head"]["center"]), d["head"]["radius"]
     dist = np.linalg.norm(hair.roots - c, axis=1)
@@ -311,7 +313,7 @@ def test_bsplinecurve_partials_crash_is_guarded():
     without the guard strand scene_dict appends (see scenes._with_guard_strand); in a child process
     so a regression fails this test instead of killing the run."""
     code = ("import fiberlab, numpy as np, mitsuba as mi; from fiberlab.render import scenes as S; "
-            "sc = S.load_scene('wavy', 'chiang', 'point', res=(160, 160), max_depth=2); "
+            "sc = S.load_scene('wavy', 'chiang2016', 'point', res=(160, 160), max_depth=2); "
             "print(float(np.asarray(mi.render(sc, spp=20, seed=573439135)).mean()))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, f"rc {r.returncode}: {r.stderr[-500:]}"

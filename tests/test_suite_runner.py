@@ -137,7 +137,8 @@ def test_a_ggx_store_simulates_ggx_fibers_and_refuses_beckmann(tmp_path):
 def test_store_refuses_a_resume_by_a_fiberlab_that_scores_other_models(tmp_path, monkeypatch):
     path = tmp_path / "s.zarr"
     st.create_store(path, GRID, RAYS)
-    monkeypatch.setattr(st, "MODELS", st.MODELS + ("another_model",))
+    scored = st.scored_models()
+    monkeypatch.setattr(st, "scored_models", lambda: scored + ("another_model",))
     with pytest.raises(FiberlabError, match="holds metrics of the models"):
         st.create_store(path, GRID, RAYS)
 
@@ -386,15 +387,3 @@ def test_cli_errors_are_one_line_with_exit_code_2(args, needle, tmp_path):
                        cwd=tmp_path, env=ENV, timeout=120)
     lines = [l for l in r.stderr.splitlines() if l.strip()]
     assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], r.stderr
-
-
-def test_cli_says_clearly_when_the_metrics_module_is_missing(tmp_path):
-    try:
-        import fiberlab.analysis.metrics  # noqa: F401
-        pytest.skip("fiberlab.analysis.metrics exists in this tree")
-    except ImportError:
-        pass
-    r = subprocess.run([sys.executable, "-m", "fiberlab.cli", "suite", "run", "--store", str(tmp_path / "s.zarr"),
-                        *CLI_AXES], capture_output=True, text=True, env=ENV, timeout=120)
-    assert r.returncode == 2 and "--no-metrics" in r.stderr and "model_metrics" in r.stderr
-    assert not (tmp_path / "s.zarr").exists()

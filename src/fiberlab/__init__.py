@@ -59,9 +59,9 @@ def load(path):
 def metrics(sim, models=None, **kwargs):
     """Every error measure of the models against a simulation, as the suite and ``fiberlab
     compare`` compute them; see :func:`fiberlab.analysis.metrics.model_metrics`."""
-    from .analysis.metrics import MODELS, model_metrics
+    from .analysis.metrics import model_metrics
 
-    return model_metrics(sim, MODELS if models is None else models, **kwargs)
+    return model_metrics(sim, models, **kwargs)
 
 
 __all__ = ["Fiber", "deg", "simulate", "save", "load", "metrics", "FiberlabError", "LOBES", "__version__", "models"]

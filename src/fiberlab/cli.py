@@ -268,9 +268,59 @@ def show(
     console.print(f"wrote {output}")
 
 
+def _registered_models() -> list[str]:
+    from . import models
+
+    return models.names()
+
+
+def model_options(name: str, pairs, what: str = "--option", applies=("model",)) -> dict:
+    """``--option NAME=VALUE`` pairs of model ``name`` as {name: value}, each parsed and checked by
+    the model's declared option (one-line errors naming the options it has)."""
+    from .models import model_class
+
+    declared = {o.name: o for o in model_class(name).options if o.applies in applies}
+    out = {}
+    for text in pairs or ():
+        key, sep, value = str(text).partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise FiberlabError(f"{what}: expected NAME=VALUE, got {text!r}")
+        if key not in declared:
+            raise FiberlabError(f"{what}: {name} has no option {key!r} (its options: {', '.join(declared) or 'none'}; "
+                                "`fiberlab models` lists them)")
+        if key in out:
+            raise FiberlabError(f"{what}: {key} is given twice")
+        out[key] = declared[key].parse(value)
+    return out
+
+
+OPTION_HELP = "a model option NAME=VALUE (repeatable; `fiberlab models` lists each model's)"
+
+
+@app.command("models")
+def list_models(
+    name: Optional[str] = typer.Argument(None, help="one model (default: all)"),
+):
+    """The registered models and their options (name, type, default, meaning)."""
+    from . import models
+    from .models.options import option_table
+
+    names = models.names() if name is None else [name]
+    if name is not None:
+        models.locate(name)
+    for n in names:
+        cls = models.model_class(n)
+        doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+        plugin = f"Mitsuba plugin fiberlab_{n}" if cls.plugin else "rendered by Mitsuba's hair"
+        print(f"{n}  {doc}  ({plugin})")
+        for opt, kind, default, text in option_table(cls.options):
+            print(f"    {opt:<20} {kind:<8} {default:<10} {text}")
+
+
 @app.command()
 def model(
-    name: str = typer.Argument(..., help="nonsep, deon2011, chiang2016, huang2022 or fiberlab2026"),
+    name: str = typer.Argument(..., help=", ".join(_registered_models())),
     eta: float = typer.Option(1.55, help="relative index of refraction (fiber / medium); the models need > 1"),
     beta: float = typer.Option(0.04, help="microfacet roughness (Beckmann: RMS slope), > 0 for the models"),
     alpha_deg: float = typer.Option(0.0, "--alpha-deg", help="scale tilt in degrees, |alpha| < 45"),
@@ -280,22 +330,15 @@ def model(
     resolution: str = typer.Option("400x100", help="lat-long bins N_PHIxN_THETA (as `simulate`)"),
     output: Path = typer.Option(..., "-o", "--output", help="output store: .zarr (directory) or .nc"),
     png: Optional[Path] = typer.Option(None, help="also write the lat-long picture here (.png, .pdf, .svg)"),
-    widths: Optional[str] = typer.Option(None, help="nonsep only: derived (default) or printed"),
+    option: Optional[list[str]] = typer.Option(None, "--option", "-O", help=OPTION_HELP),
     overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
 ):
     """Evaluate an analytic model on the simulator's lat-long grid."""
     from . import models
 
-    if name not in models.names():
-        raise FiberlabError(f"unknown model {name!r}; available: {', '.join(models.names())}")
-    options = {}
-    if widths is not None:
-        if name != "nonsep":
-            raise FiberlabError("--widths applies to the nonsep model only")
-        if widths not in ("derived", "printed"):
-            raise FiberlabError(f"--widths must be 'derived' or 'printed', got {widths!r}")
-        options["widths"] = widths
+    models.locate(name)
     fib = fiber_from(eta, beta, alpha_deg, mu_a, microfacets)
+    options = model_options(name, option)
     theta(theta_i)
     res = parse_resolution(resolution)
     _outputs(output, png, overwrite)
@@ -327,14 +370,14 @@ def compare(
     existing_input(file)
     from . import models as _models
     from .analysis.compare import compare_figure
-    from .analysis.metrics import MODEL_SPECS, MODELS
+    from .analysis.metrics import FITTED, model_spec, scored_models
 
     names = [m.strip() for m in models.split(",") if m.strip()]
     if not names:
         raise FiberlabError("--models: expected at least one model name")
     for n in names:
-        if n not in MODELS:
-            raise FiberlabError(f"--models: unknown model {n!r}; available: {', '.join(MODELS)}")
+        if n not in scored_models():
+            raise FiberlabError(f"--models: unknown model {n!r}; available: {', '.join(scored_models())}")
     if len(set(names)) != len(names):
         raise FiberlabError("--models: a model is given twice")
     lobe_list = [l.strip() for l in lobes.split(",") if l.strip()]
@@ -349,8 +392,8 @@ def compare(
         raise FiberlabError("--lobes: a lobe is given twice")
     mu = check_mu_a(ds, mu_a)
     for n in names:                   # a model that cannot represent this fiber fails before any image
-        if n in MODEL_SPECS:
-            _models.get(MODEL_SPECS[n][0], _fiber_of(ds, mu), **MODEL_SPECS[n][1])
+        if n != FITTED:
+            _models.get(model_spec(n)[0], _fiber_of(ds, mu), **model_spec(n)[1])
     with progress_bar("compare", unit="models") as bar:
         task = bar.add_task("compare", total=len(names))
         path, text = compare_figure(ds, output, models=names, mu_a=mu, lobes=lobe_list, progress=callback(bar, task),
@@ -425,7 +468,7 @@ def _check_lights(text: str, name: str) -> str:
 def render(
     output: Path = typer.Option(..., "-o", "--output", help="image to write: .png (sRGB) or .exr (linear)"),
     scene: str = typer.Option("straight", help="straight, wavy, curly or ball (the framing, with --hair)"),
-    model: str = typer.Option("nonsep", help="nonsep, deon2011, huang2022, fiberlab2026 (fiberlab plugins) or chiang (Mitsuba's hair)"),
+    model: str = typer.Option("nonsep", help="a registered model (fiberlab's plugin; chiang2016: Mitsuba's hair)"),
     light: str = typer.Option("env", help="env, area, point or constant; combine with +, e.g. env+area"),
     spp: int = typer.Option(64, help="samples per pixel"),
     res: str = typer.Option("256x256", help="image size WIDTHxHEIGHT"),
@@ -437,18 +480,18 @@ def render(
     hair_radius: Optional[float] = typer.Option(None, "--hair-radius", help="fiber radius for --hair, in the 2-unit box"),
     curve: str = typer.Option("bspline", help="curve shape: bspline (bsplinecurve) or linear (linearcurve)"),
     eta: float = typer.Option(1.55, help="index of refraction of the fiber, > 1"),
-    beta: float = typer.Option(0.3, help="Beckmann roughness, in (0, 1]"),
+    beta: float = typer.Option(0.3, help="Beckmann roughness (RMS slope), > 0; chiang2016's pbrt roughnesses follow from it"),
     alpha_deg: float = typer.Option(2.0, "--alpha-deg", help="scale tilt in degrees"),
     eumelanin: float = typer.Option(1.3, help="eumelanin concentration (Mitsuba's hair default 1.3)"),
     pheomelanin: float = typer.Option(0.2, help="pheomelanin concentration (Mitsuba's hair default 0.2)"),
     sigma_a: Optional[str] = typer.Option(None, "--sigma-a", help="RGB absorption per unit radius r,g,b (replaces melanin)"),
-    widths: str = typer.Option("derived", help="nonsep only: derived or printed lobe widths"),
-    iterations: Optional[int] = typer.Option(None, help="fiberlab plugins: sampling iterations"),
-    microfacets: str = typer.Option("beckmann", "--microfacets", help="huang2022 only: beckmann or ggx "
-                                    "(the other models render Beckmann fibers)"),
+    option: Optional[list[str]] = typer.Option(None, "--option", "-O", help=OPTION_HELP + "; with --compare, "
+                                               "given to every column that has it"),
+    microfacets: str = typer.Option("beckmann", "--microfacets", help="beckmann or ggx, for the models that take "
+                                    "a distribution (huang2022, fiberlab2026)"),
     exposure: float = typer.Option(0.0, help="PNG only: scale by 2^exposure before sRGB"),
     compare_layout: bool = typer.Option(False, "--compare", help="the paper's Fig. 8 layout: previous model | nonsep, two lights"),
-    models: Optional[str] = typer.Option(None, help="--compare: columns (default deon2011,nonsep; also fiberlab2026, chiang)"),
+    models: Optional[str] = typer.Option(None, help="--compare: columns (default deon2011,nonsep; any model of `fiberlab models`)"),
     lights: str = typer.Option("env,area", help="--compare: rows, comma-separated (each may combine with +)"),
     overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
 ):
@@ -474,9 +517,9 @@ def render(
         if len(sig) == 1:
             sig = sig * 3
     material = sc.HairMaterial(eta=eta, beta=beta, alpha_deg=alpha_deg, eumelanin=eumelanin, pheomelanin=pheomelanin,
-                               sigma_a=sig, widths=widths, iterations=iterations,
-                               microfacets=microfacets_option(microfacets))
+                               sigma_a=sig, microfacets=microfacets_option(microfacets))
     options = dict(material=material, strands=strands, res=size, max_depth=max_depth, curve=curve)
+    render_options = lambda m: _render_options(sc, m, option, all_columns=compare_layout)  # noqa: E731
     if scene not in sc.SCENES:
         raise FiberlabError(f"--scene: unknown scene {scene!r}; available: {', '.join(sc.SCENES)}")
     check_output(output, (".png",) if compare_layout else (".png", ".exr"), overwrite=overwrite, what="--output")
@@ -485,34 +528,35 @@ def render(
         if not rows:
             raise FiberlabError("--lights: expected at least one light")
         if models is None:
-            cols, note = None, None
+            cols = sc.COMPARE_MODELS
         else:
             cols = tuple(m.strip() for m in models.split(",") if m.strip())
             if not cols:
                 raise FiberlabError("--models: expected at least one model")
-            for m in cols:
-                if m not in sc.MODELS:
-                    raise FiberlabError(f"--models: unknown model {m!r}; available: {', '.join(sc.MODELS)}")
-                sc.bsdf_dict(m, material)       # unavailable plugins fail before any work
+        for m in cols:
+            if m not in sc.render_models():
+                raise FiberlabError(f"--models: unknown model {m!r}; available: {', '.join(sc.render_models())}")
+        column_options = {m: render_options(m) for m in cols}
+        if option and not any(column_options.values()):
+            raise FiberlabError(f"--option: no column takes {option[0].partition('=')[0]!r}")
+        for m in cols:
+            sc.bsdf_dict(m, material, column_options[m])       # a bad material or option fails before any work
     else:
         _check_lights(light, "--light")
-        if model not in sc.MODELS:
-            raise FiberlabError(f"--model: unknown model {model!r}; available: {', '.join(sc.MODELS)}")
-        sc.bsdf_dict(model, material)           # an unavailable model fails before any work
+        if model not in sc.render_models():
+            raise FiberlabError(f"--model: unknown model {model!r}; available: {', '.join(sc.render_models())}")
+        options["model_options"] = render_options(model)
+        sc.bsdf_dict(model, material, options["model_options"])    # a bad material or option fails before any work
     if hair is not None:
         options["hair"] = sc.hair_file_strands(hair, up=hair_up, radius=hair_radius)
     else:
         options["hair_seed"] = seed
     if compare_layout:
-        if cols is None:
-            cols, note = sc.compare_models()
-            if note:
-                console.print(f"[yellow]note:[/yellow] {note}")
         with progress_bar("render --compare", unit="spp") as bar:
             task = bar.add_task("render", total=spp * len(set(cols)) * len(set(rows)))
-            panels = sc.compare_panels(scene, cols, rows, spp=spp, seed=seed, progress=callback(bar, task), **options)
-        labels = {(l, m): sc.compare_label(m, l, material, spp, stand_in=bool(models is None and note))
-                  for l in rows for m in cols}
+            panels = sc.compare_panels(scene, cols, rows, spp=spp, seed=seed, progress=callback(bar, task),
+                                       column_options=column_options, **options)
+        labels = {(l, m): sc.compare_label(m, l, material, spp) for l in rows for m in cols}
         path = sc.write_compare(output, panels, cols, rows, labels=labels, exposure=exposure)
     else:
         with progress_bar(f"render {scene} {model} {light}", unit="spp") as bar:
@@ -520,6 +564,18 @@ def render(
             path, rgb = sc.render_file(output, scene, model, light, spp=spp, seed=seed, exposure=exposure,
                                        progress=callback(bar, task), **options)
     console.print(f"wrote {path}")
+
+
+def _render_options(sc, model: str, pairs, all_columns: bool = False) -> dict:
+    """The ``--option`` pairs a rendered model takes: its plugin options (chiang2016: Mitsuba hair's
+    beta_m, beta_n). With ``all_columns`` (--compare) a pair the model does not have is skipped."""
+    from .models import model_class
+
+    declared = [o.name for o in model_class(model).options
+                if o.applies != "fiber" and (o.plugin or (model == sc.HAIR_MODEL and o.name in ("beta_m", "beta_n")))]
+    if all_columns:
+        pairs = [p for p in pairs or () if str(p).partition("=")[0].strip() in declared]
+    return model_options(model, pairs, applies=("model", "sample")) if pairs else {}
 
 
 @app.command()
@@ -587,7 +643,7 @@ def suite_run(
     from .suite.runner import check_scheduler, default_metrics, run_suite  # (xarray, Dask: after the checks)
 
     check_scheduler(scheduler)
-    metrics_fn = default_metrics() if metrics else None      # the hook: fails here, clearly, if absent
+    metrics_fn = default_metrics() if metrics else None
     if metrics_fn is not None and (max_supersample is not None or metrics_mu_a is not None):
         if max_supersample is not None and max_supersample < 1:
             raise FiberlabError(f"--max-supersample must be >= 1, got {max_supersample}")

@@ -6,8 +6,10 @@
     bsdf = mi.load_dict({"type": "fiberlab_nonsep", "beta": 0.3, "alpha": 2, "eumelanin": 1.3})
     scene = fiberlab.mitsuba.load_dict(scene_dict)     # a scene holding fiberlab BSDFs
 
-registers ``fiberlab_nonsep``, ``fiberlab_deon2011`` and ``fiberlab_huang2022`` (parameters: :mod:`fiberlab.render.plugins`).
-Chiang et al. 2016 is Mitsuba's own ``hair``.
+registers ``fiberlab_<name>`` for every registered model with a plugin: ``fiberlab_deon2011``,
+``fiberlab_nonsep``, ``fiberlab_huang2022``, ``fiberlab_fiberlab2026`` and any model added with
+``fiberlab.models.register`` (:func:`plugin_names`; parameters: :mod:`fiberlab.render.plugins`,
+docs/plugins.md). Chiang et al. 2016 (``chiang2016``) is Mitsuba's own ``hair``.
 
 **Loading scenes.** A plugin builds its model's tables (Dr.Jit kernels) when it is constructed.
 Mitsuba's ``load_dict`` constructs the objects of a scene in parallel, as tasks of Dr.Jit's thread
@@ -22,35 +24,22 @@ from __future__ import annotations
 from . import backend as _backend  # noqa: F401  (libLLVM selection before Dr.Jit loads)
 from .errors import FiberlabError
 
-__all__ = ["register", "prepare", "load_dict", "PLUGIN_NAMES"]
+__all__ = ["register", "prepare", "load_dict", "plugin_names"]
 
-PLUGIN_NAMES = ("fiberlab_nonsep", "fiberlab_deon2011", "fiberlab_huang2022", "fiberlab_fiberlab2026")
+
+def plugin_names() -> tuple[str, ...]:
+    """The plugin names :func:`register` registers (``fiberlab_<model>``)."""
+    from .render.plugins import plugin_names as names
+
+    return names()
 
 
 def register(variant: str | None = None) -> tuple[str, ...]:
     """Register the plugins for Mitsuba's current variant (or set ``variant`` first). Plugins are
     registered per variant: call again after switching variants. Returns the plugin names."""
-    import mitsuba as mi
+    from .render.plugins import register as _register
 
-    if variant is not None:
-        mi.set_variant(variant)
-    if mi.variant() is None:
-        raise FiberlabError("set a Mitsuba variant first (e.g. mi.set_variant('llvm_ad_rgb')) or pass variant=")
-    if "spectral" in mi.variant() or "mono" in mi.variant():
-        raise FiberlabError(f"the fiberlab plugins need an RGB variant, got {mi.variant()!r}")
-    from .render.plugins import PLUGINS, FiberBSDF
-
-    def factory(model):
-        def make(props):
-            try:
-                return FiberBSDF(props, model)
-            except FiberlabError as e:      # Mitsuba reports plugin errors with their message
-                raise ValueError(f"fiberlab_{model}: {e}") from None
-        return make
-
-    for plugin, model in PLUGINS.items():
-        mi.register_bsdf(plugin, factory(model))
-    return PLUGIN_NAMES
+    return _register(variant)
 
 
 def prepare(scene: dict) -> int:

@@ -14,7 +14,7 @@ import xarray as xr
 from ..errors import FiberlabError
 from ..grid import LOBES, LatLong
 from .measures import MEASURES
-from .metrics import MODELS, measure_models, model_images
+from .metrics import measure_models, model_images, scored_models
 
 DEFAULT_MODELS = ("nonsep", "deon2011", "chiang2016")
 COMPARED_LOBES = ("R", "TT", "TRT")
@@ -34,8 +34,8 @@ def compare(sim: xr.Dataset, models: Sequence[str] = DEFAULT_MODELS, mu_a: float
     from .figures import pick_mu_a
 
     for name in models:
-        if name not in MODELS:
-            raise FiberlabError(f"unknown model {name!r}; available: {', '.join(MODELS)}")
+        if name not in scored_models():
+            raise FiberlabError(f"unknown model {name!r}; available: {', '.join(scored_models())}")
     mu = pick_mu_a(sim, mu_a)           # exactly a stored value (an error lists them), never the nearest
     unknown = [l for l in lobes if l not in [str(x) for x in sim.lobe.values]]
     if unknown:

@@ -32,19 +32,29 @@ from ..fiber import Fiber
 from .bestfit import AzimuthalOnly, BestFit, fit_separable
 from .measures import LOBES_TOTAL, MEASURES, measure_images
 
-__all__ = ["MODELS", "MODEL_SPECS", "IMAGE_PATHS", "model_metrics", "measure_models", "model_images",
+__all__ = ["MODELS", "VARIANTS", "scored_models", "model_spec", "IMAGE_PATHS", "model_metrics", "measure_models", "model_images",
            "supersample_for", "sim_images", "fiber_of"]
 
+#: the built-in scored configurations, in the suite store's order: each registered model by its name,
+#: nonsep with the printed widths, and the fitted separable model of the report (analysis.bestfit)
 MODELS = ("nonsep", "nonsep_printed", "deon2011", "chiang2016", "bestfit_separable", "huang2022", "fiberlab2026")
-#: registry name and options of each analytic model in MODELS (bestfit_separable is fitted)
-MODEL_SPECS = {
-    "nonsep": ("nonsep", {}),
-    "nonsep_printed": ("nonsep", {"widths": "printed"}),
-    "deon2011": ("deon2011", {}),
-    "chiang2016": ("chiang2016", {}),
-    "huang2022": ("huang2022", {}),
-    "fiberlab2026": ("fiberlab2026", {}),
-}
+#: scored configurations that are a registered model with options: name -> (model, options)
+VARIANTS = {"nonsep_printed": ("nonsep", {"widths": "printed"})}
+#: the fitted model (scored beside the analytic ones; not a registered model)
+FITTED = "bestfit_separable"
+
+
+def scored_models() -> tuple[str, ...]:
+    """What the suite and ``fiberlab compare`` score: :data:`MODELS`, then every other registered
+    model (``fiberlab.models.register``), by its name."""
+    from .. import models
+
+    return MODELS + tuple(n for n in models.names() if n not in MODELS)
+
+
+def model_spec(name: str) -> tuple[str, dict]:
+    """(registered model, options) of a scored configuration (not the fitted one)."""
+    return VARIANTS.get(name, (name, {}))
 #: image sub-samples per bin and axis, by the narrowest lobe std relative to the theta_o bin
 #: (docs/report.md "image resolution": the measured discretisation error of each choice)
 SUPERSAMPLE_STEPS = ((1.5, 2), (0.5, 3), (0.25, 4), (0.0, 6))
@@ -95,7 +105,7 @@ def _image(model, theta_i: float, res, k: int, images: str = "bins") -> np.ndarr
     return S.transpose("mu_a", "lobe", "theta_o", "phi").values
 
 
-def model_images(sim: xr.Dataset, models: Sequence[str] = MODELS, supersample: int | None = None,
+def model_images(sim: xr.Dataset, models: Sequence[str] | None = None, supersample: int | None = None,
                  seconds: dict | None = None, images: str = "bins",
                  progress=None) -> tuple[dict[str, np.ndarray | None], BestFit | None]:
     """Each model's image on ``sim``'s grid and absorption values, {name: (mu_a, lobe, theta_o,
@@ -103,11 +113,14 @@ def model_images(sim: xr.Dataset, models: Sequence[str] = MODELS, supersample: i
 
     ``seconds``, if given, receives the wall time of each model (the best fit's includes its
     azimuthal image and the fit, not the d'Eon 2011 image it reuses). ``images``: one of
-    IMAGE_PATHS. ``progress(done, total)`` after each model of ``models``.
+    IMAGE_PATHS. ``progress(done, total)`` after each model of ``models`` (default: every
+    :func:`scored_models`).
     """
+    scored = scored_models()
+    models = scored if models is None else models
     for name in models:
-        if name not in MODELS:
-            raise FiberlabError(f"unknown suite model {name!r}; available: {', '.join(MODELS)}")
+        if name not in scored:
+            raise FiberlabError(f"unknown suite model {name!r}; available: {', '.join(scored)}")
     if images not in IMAGE_PATHS:
         raise FiberlabError(f"images must be one of {', '.join(IMAGE_PATHS)}, got {images!r}")
     from .. import models as _models
@@ -125,7 +138,7 @@ def model_images(sim: xr.Dataset, models: Sequence[str] = MODELS, supersample: i
     for name in wanted:
         if name == "bestfit_separable":
             continue
-        reg, opts = MODEL_SPECS[name]
+        reg, opts = model_spec(name)
         t0 = time.perf_counter()
         try:
             out[name] = _image(_models.get(reg, fib, **opts), theta_i, res, k, images)
@@ -149,7 +162,7 @@ def model_images(sim: xr.Dataset, models: Sequence[str] = MODELS, supersample: i
     return {m: out[m] for m in models}, fit
 
 
-def model_metrics(sim: xr.Dataset, models: Sequence[str] = MODELS, supersample: int | None = None,
+def model_metrics(sim: xr.Dataset, models: Sequence[str] | None = None, supersample: int | None = None,
                   seconds: dict | None = None, max_supersample: int | None = None,
                   mu_a: Sequence[float] | None = None, images: str = "bins", progress=None) -> xr.DataArray:
     """Every measure of every model against ``sim`` (the format fiberlab.simulate returns).

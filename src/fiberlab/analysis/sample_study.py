@@ -8,7 +8,6 @@ less than a tolerance, over the paper's β grid.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Callable
 
 import numpy as np

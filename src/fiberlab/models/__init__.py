@@ -8,10 +8,16 @@ lists them, :func:`register` adds a model of your own, after which it works ever
 is taken (``fl.models.get``, ``fiberlab compare``, the suite, the Mitsuba plugin
 ``fiberlab_<name>``; docs/interface.md "Adding a model"). The built-in models are imported on first
 use, so that listing them costs no Dr.Jit start-up.
+
+Models from outside the package are also found without a call (the command line and the suite's
+worker processes see them): the entry points of the group ``fiberlab.models`` of installed
+packages (``name = "module:Class"``) and the environment variable ``FIBERLAB_MODELS``
+(comma-separated ``module:Class`` paths), read when the registry is first asked.
 """
 from __future__ import annotations
 
 import importlib
+import os
 
 from ..errors import FiberlabError
 from .options import Option, check_options
@@ -44,8 +50,29 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+#: the environment variable naming models to register ("module:Class", comma-separated)
+ENVIRONMENT = "FIBERLAB_MODELS"
+_discovered = False
+
+
+def _discover() -> None:
+    """Register the models of the ``fiberlab.models`` entry points and of FIBERLAB_MODELS, once."""
+    global _discovered
+    if _discovered:
+        return
+    _discovered = True
+    from importlib.metadata import entry_points
+
+    paths = [ep.value for ep in entry_points(group="fiberlab.models")]
+    paths += [p.strip() for p in os.environ.get(ENVIRONMENT, "").split(",") if p.strip()]
+    for path in paths:
+        if path not in _REGISTRY.values():
+            register(path, replace=True)
+
+
 def names() -> list[str]:
     """The registered model names, built-in ones first."""
+    _discover()
     return list(_REGISTRY)
 
 
@@ -55,6 +82,7 @@ def _unknown(name) -> FiberlabError:
 
 def locate(name: str) -> str:
     """"module:Class" of the registered model ``name`` (what a worker process imports)."""
+    _discover()
     if not isinstance(name, str) or name not in _REGISTRY:
         raise _unknown(name)
     return _REGISTRY[name]

@@ -13,7 +13,6 @@ from typing import Sequence
 
 import drjit as dr
 import numpy as np
-import xarray as xr
 
 from .. import backend as _backend
 from ..errors import FiberlabError
@@ -138,7 +137,7 @@ class FiberModel:
         share work (deon2011 and nonsep: the longitudinal functions)."""
         return self.eval(wi, wo), self.pdf(wi, wo)
 
-    def image(self, theta_i: float, resolution: Sequence[int] = (400, 100), supersample: int = 3) -> xr.Dataset:
+    def image(self, theta_i: float, resolution: Sequence[int] = (400, 100), supersample: int = 3) -> "xr.Dataset":
         """The model on the simulator's lat-long grid: a Dataset with S (lobe, mu_a, theta_o, phi).
 
         Each bin holds the bin-average of S (``supersample``^2 points per bin, uniform in phi and
@@ -150,7 +149,7 @@ class FiberModel:
         vals = self.lobes(dr.opaque(self.Float, theta_i, dr.width(TH)), TH, PH)
         return self.image_from_values(vals, g, th.shape[1], theta_i)
 
-    def image_from_values(self, vals: dict[str, list], g: LatLong, k: int, theta_i: float) -> xr.Dataset:
+    def image_from_values(self, vals: dict[str, list], g: LatLong, k: int, theta_i: float) -> "xr.Dataset":
         """The :meth:`image` Dataset from per-lobe values at :func:`sub_sample_points` (bin averages)."""
         n_mu = len(self.fiber.mu_a)
         S = np.zeros((len(LOBES), n_mu, g.n_theta, g.n_phi))
@@ -164,7 +163,7 @@ class FiberModel:
                 S[li, c] = np.asarray(means[c], dtype=np.float64).reshape(g.n_theta, g.n_phi)
         return self._image_dataset(S, g, theta_i)
 
-    def image_bins(self, theta_i: float, resolution: Sequence[int] = (400, 100), supersample: int = 3) -> xr.Dataset:
+    def image_bins(self, theta_i: float, resolution: Sequence[int] = (400, 100), supersample: int = 3) -> "xr.Dataset":
         """The bin averages of S on the simulator's grid, as :meth:`image` returns them (same
         Dataset), computed by whatever is the model's most accurate affordable way: this default is
         :meth:`image` itself (``supersample``^2 points per bin); the d'Eon family integrates N_p over
@@ -187,8 +186,10 @@ class FiberModel:
         st = te[:-1, None] + np.diff(te)[:, None] * sub[None, :]
         return theta_i, g, np.arcsin(np.clip(st, -1, 1)), ph
 
-    def _image_dataset(self, S: np.ndarray, g: LatLong, theta_i: float) -> xr.Dataset:
+    def _image_dataset(self, S: np.ndarray, g: LatLong, theta_i: float) -> "xr.Dataset":
         """The Dataset of :meth:`image` from bin averages S (lobe, mu_a, theta_o, phi)."""
+        import xarray as xr     # on first use: building or checking a model needs none of it
+
         ds = xr.Dataset(
             {"S": (("lobe", "mu_a", "theta_o", "phi"), S)},
             coords={"lobe": list(LOBES), "mu_a": list(self.fiber.mu_a), **g.coords()},

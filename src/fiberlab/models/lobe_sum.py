@@ -18,7 +18,6 @@ Neither is a model by itself; deon2011, nonsep and fiberlab2026 are (each a shor
 from __future__ import annotations
 
 import functools
-import math
 
 import drjit as dr
 import numpy as np
@@ -333,7 +332,7 @@ class ProductModel(ComposedModel):
         mus = list(f.mu_a)
         n = len(mus)
         theta_d = 0.5 * (theta_o - theta_i)
-        beta, eta, P, nodes = f.beta, f.eta, self.max_order, self.n_nodes
+        eta, P, nodes = f.eta, self.max_order, self.n_nodes
 
         out = {}
         # R: no azimuthal roughness (smooth R azimuth, docs/theory.md §1.5); no absorption.

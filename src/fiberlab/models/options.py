@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..errors import FiberlabError
 
 __all__ = ["Option", "check_options", "option_table"]
@@ -49,7 +51,7 @@ class Option:
             raise FiberlabError(f"{self.name} must be given ({self.allowed()}), got None")
         k = self.kind
         if k is bool:
-            if not isinstance(value, bool) and type(value).__name__ != "bool_":
+            if not isinstance(value, (bool, np.bool_)):
                 raise FiberlabError(f"{self.name} must be true or false, got {value!r}")
             return bool(value)
         if k is str:
@@ -93,16 +95,18 @@ class Option:
         except ValueError:
             raise FiberlabError(f"{self.name} must be {'an' if self.kind is int else 'a'} {_KINDS[self.kind]} "
                                 f"({self.allowed()}), got {text!r}") from None
-        return self.check(int(x) if self.kind is int and x == int(x) and math.isfinite(x) else x)
+        return self.check(int(x) if self.kind is int and math.isfinite(x) and x == int(x) else x)
 
     def allowed(self) -> str:
         """The allowed values in words ("in [2, 2000]", "one of derived, printed")."""
         if self.choices is not None:
             text = "one of " + ", ".join(map(str, self.choices))
-        elif self.kind in (int, float) and (self.low is not None or self.high is not None):
-            lo = "-inf" if self.low is None else f"{self.low:g}"
-            hi = "inf" if self.high is None else f"{self.high:g}"
-            text = f"in {'(' if self.low_open else '['}{lo}, {hi}]"
+        elif self.kind in (int, float) and self.low is not None and self.high is not None:
+            text = f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}]"
+        elif self.kind in (int, float) and self.low is not None:
+            text = f"{'>' if self.low_open else '>='} {self.low:g}"
+        elif self.kind in (int, float) and self.high is not None:
+            text = f"<= {self.high:g}"
         else:
             text = _KINDS[self.kind]
         return text + (" or none" if self.optional else "")
@@ -129,5 +133,6 @@ def option_table(declared, plugin_only: bool = False) -> list[tuple[str, str, st
         if plugin_only and not o.plugin:
             continue
         default = "none" if o.default is None else (str(o.default).lower() if o.kind is bool else str(o.default))
-        rows.append((o.name, _KINDS[o.kind], default, f"{o.doc} ({o.allowed()})"))
+        allowed = o.allowed()
+        rows.append((o.name, _KINDS[o.kind], default, o.doc if allowed == _KINDS[o.kind] else f"{o.doc} ({allowed})"))
     return rows

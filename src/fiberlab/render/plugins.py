@@ -1,35 +1,13 @@
 """Mitsuba 3 BSDF plugins backed by the library's fiber models (register with
 :func:`fiberlab.mitsuba.register`).
 
-.. rubric:: ``fiberlab_nonsep`` — d'Eon, Marschner & Hanika 2014 (non-separable lobes)
-.. rubric:: ``fiberlab_deon2011`` — d'Eon et al. 2011 (the separable baseline)
-.. rubric:: ``fiberlab_huang2022`` — Huang, Hullin & Hanika 2022 (microfacet-based, docs/huang2022.md)
-.. rubric:: ``fiberlab_fiberlab2026`` — nonsep's lobe shapes with the simulator's lobe energies
-   (docs/fiberlab2026.md; building a material simulates its energy table: 64-80 incidences in one
-   wavefront, under a second of CPU for tilted or rough fibers, a few seconds for smooth untilted ones)
-
-=================  ===========  ==============================================================
-Parameter          Type         Description
-=================  ===========  ==============================================================
-``eta``            float        relative index of refraction of the fiber (default 1.55)
-``beta``           float        Beckmann roughness (RMS slope) of the fiber surface (0.3)
-``alpha``          float        scale tilt in degrees, as ``hair``'s ``scale_tilt`` (2)
-``sigma_a``        rgb          absorption per unit fiber radius (as ``hair``)
-``eumelanin``,     float        alternatively the pigment concentrations (as ``hair``: sigma_a =
-``pheomelanin``                 eu (0.419, 0.697, 1.37) + pheo (0.187, 0.4, 1.05));
-                                default eumelanin 1.3, pheomelanin 0.2
-``widths``         string       nonsep only: "derived" (default) or "printed" lobe widths
-``iterations``     integer      cap of the sampler's fixed-point iterations (6, paper Fig. 7)
-``n_nodes``        integer      Gauss-Legendre nodes of the azimuthal integrals (70, the paper's)
-``microfacets``    string       huang2022 only: "beckmann" (default) or "ggx"
-``max_order``      integer      huang2022 only: highest internal order evaluated (4)
-``energy_compensation`` boolean huang2022 only: Cycles-style compensation of the facets'
-                                single-scattering loss (default false)
-=================  ===========  ==============================================================
-
-``fiberlab_huang2022`` takes neither ``n_nodes``, ``widths`` nor ``iterations`` (its node count
-follows beta, its sampler does not iterate) and samples with the three uniforms Mitsuba passes,
-as they are.
+One plugin ``fiberlab_<name>`` per registered model that declares ``plugin = True`` (every built-in
+model but ``chiang2016``, which is Mitsuba's own ``hair``; :func:`plugin_names`). Its parameters are
+the material's (:class:`~fiberlab.render.material.HairMaterial`: ``eta``, ``beta`` (Beckmann),
+``alpha`` in degrees, ``sigma_a`` or ``eumelanin``/``pheomelanin``) and the options the model declares
+with ``plugin=True`` (:mod:`fiberlab.models.options`); :func:`parameter_table` prints both, and
+docs/plugins.md holds that table. A parameter the plugin does not take is an error naming the ones
+it does.
 
 What the plugin computes is the library model, nothing else: ``eval`` is ``model.eval``
 (S(ω_i, ω_o), which, as Mitsuba's ``hair``, already contains the foreshortening), ``sample`` is
@@ -54,7 +32,6 @@ material in float64 outside the AD graph.
 """
 from __future__ import annotations
 
-import math
 import threading
 from dataclasses import dataclass, replace
 
@@ -63,27 +40,29 @@ import mitsuba as mi
 
 from ..errors import FiberlabError
 from ..fiber import Fiber
+from ..models.options import option_table
+from .material import (EUMELANIN_SIGMA_A, MATERIAL_KEYS, PHEOMELANIN_SIGMA_A, HairMaterial, material_table,
+                       sigma_a_from_melanin)
 
-__all__ = ["FiberBSDF", "PluginMaterial", "PLUGINS", "model_for", "prepare", "EUMELANIN_SIGMA_A", "PHEOMELANIN_SIGMA_A", "sigma_a_from_melanin"]
+__all__ = ["FiberBSDF", "PluginMaterial", "register", "plugin_names", "plugin_model", "model_for", "prepare", "parameter_table",
+           "parameters_markdown",
+           "EUMELANIN_SIGMA_A", "PHEOMELANIN_SIGMA_A", "sigma_a_from_melanin"]
 
-#: absorption per unit radius per unit concentration (d'Eon et al. 2011 / pbrt-v4 / Mitsuba ``hair``)
-EUMELANIN_SIGMA_A = (0.419, 0.697, 1.37)
-PHEOMELANIN_SIGMA_A = (0.187, 0.4, 1.05)
-
-#: Mitsuba plugin name -> fiberlab model name
-PLUGINS = {"fiberlab_nonsep": "nonsep", "fiberlab_deon2011": "deon2011", "fiberlab_huang2022": "huang2022",
-           "fiberlab_fiberlab2026": "fiberlab2026"}
-
-#: the options only fiberlab_huang2022 takes, and the ones it does not
-_HUANG_ONLY = ("microfacets", "max_order", "energy_compensation")
-_NOT_HUANG = ("n_nodes", "iterations", "widths")
+PREFIX = "fiberlab_"
 
 
-def sigma_a_from_melanin(eumelanin: float, pheomelanin: float) -> tuple[float, float, float]:
-    """sigma_a (RGB, per unit radius) of a fiber with these pigment concentrations."""
-    if eumelanin < 0 or pheomelanin < 0 or not (math.isfinite(eumelanin) and math.isfinite(pheomelanin)):
-        raise FiberlabError(f"melanin concentrations must be finite and >= 0, got {eumelanin}, {pheomelanin}")
-    return tuple(eumelanin * e + pheomelanin * p for e, p in zip(EUMELANIN_SIGMA_A, PHEOMELANIN_SIGMA_A))
+def plugin_names() -> tuple[str, ...]:
+    """``fiberlab_<name>`` of every registered model that has a plugin."""
+    from .. import models
+
+    return tuple(PREFIX + n for n in models.names() if models.model_class(n).plugin)
+
+
+def plugin_model(plugin: str) -> str | None:
+    """The model name of a plugin type (``fiberlab_nonsep`` -> ``nonsep``), None if it is none of ours."""
+    if not isinstance(plugin, str) or not plugin.startswith(PREFIX):
+        return None
+    return plugin[len(PREFIX):] if plugin in plugin_names() else None
 
 
 def _demux(u, UInt32, Float):
@@ -119,97 +98,97 @@ _MODELS_SIZE = 32
 
 @dataclass(frozen=True)
 class PluginMaterial:
-    """The parameters of one ``fiberlab_*`` BSDF (module docstring), validated: the key of its
-    model. Built from Mitsuba ``Properties`` (the constructor) or from a scene dict (:func:`prepare`)."""
+    """The parameters of one ``fiberlab_*`` BSDF, checked: the material, and the model's options
+    that go to its constructor (``options``) and to its ``sample`` (``sample_options``), as sorted
+    (name, value) pairs. The key of its model. Built from Mitsuba ``Properties`` (the constructor)
+    or from a scene dict (:func:`prepare`)."""
 
     model_name: str
-    eta: float = 1.55
-    beta: float = 0.3
-    alpha_deg: float = 2.0
-    sigma_a: tuple = ()
-    n_nodes: int = 70
-    widths: str | None = None
-    iterations: int = 6
-    microfacets: str = "beckmann"
-    max_order: int = 4
-    energy_compensation: bool = False
+    material: HairMaterial = HairMaterial()
+    options: tuple = ()
+    sample_options: tuple = ()
 
     @classmethod
     def from_mapping(cls, model_name: str, props, sigma_a_of=None) -> "PluginMaterial":
-        """``props``: anything with ``in`` and ``get(name, default)`` (mi.Properties or a dict);
+        """``props``: anything with ``keys()``, ``in`` and ``get(name)`` (mi.Properties or a dict);
         ``sigma_a_of(value)``: the three floats of a given sigma_a value."""
-        def number(name, default, kind=float):
-            try:
-                return kind(props.get(name, default))
-            except (TypeError, ValueError):
-                raise FiberlabError(f"{name} must be a number, got {props.get(name)!r}") from None
+        from .. import models
 
-        if "sigma_a" in props:
-            if "eumelanin" in props or "pheomelanin" in props:
-                raise FiberlabError(f"{model_name}: give either sigma_a or eumelanin/pheomelanin, not both")
-            sigma_a = tuple((sigma_a_of or _rgb_of)(props.get("sigma_a")))
-        else:
-            sigma_a = sigma_a_from_melanin(number("eumelanin", 1.3), number("pheomelanin", 0.2))
-        if model_name == "huang2022":
-            for name in _NOT_HUANG:
-                if name in props:
-                    raise FiberlabError(f"{name} is not an option of fiberlab_huang2022")
-            comp = props.get("energy_compensation", False)
-            if not isinstance(comp, bool):
-                raise FiberlabError(f"energy_compensation must be true or false, got {comp!r}")
-            m = cls(model_name, number("eta", 1.55), number("beta", 0.3), number("alpha", 2.0), sigma_a,
-                    microfacets=str(props.get("microfacets", "beckmann")), max_order=number("max_order", 4, int),
-                    energy_compensation=comp)
-            m.check()
-            return m
-        for name in _HUANG_ONLY:
-            if name in props:
-                raise FiberlabError(f"{name} is an option of fiberlab_huang2022 only")
-        if model_name == "nonsep":
-            widths = str(props.get("widths", "derived"))
-        elif "widths" in props:
-            raise FiberlabError("widths is an option of fiberlab_nonsep only")
-        else:
-            widths = None
-        m = cls(model_name, number("eta", 1.55), number("beta", 0.3), number("alpha", 2.0), sigma_a,
-                number("n_nodes", 70, int), widths, number("iterations", 6, int))
-        m.check()
-        return m
-
-    def check(self) -> None:
-        """The plugin's own bound (the model's constructor checks the rest: eta, beta, widths,
-        n_nodes, when :func:`model_for` builds it, still while the scene loads)."""
-        if not 1 <= self.iterations <= 64:
-            raise FiberlabError(f"iterations must be in [1, 64], got {self.iterations}")
+        declared = {o.name: o for o in models.model_class(model_name).options if o.plugin}
+        known = set(MATERIAL_KEYS) | set(declared)
+        for key in props.keys():
+            if key not in known:
+                raise FiberlabError(f"{key} is not a parameter of {PREFIX}{model_name} (its parameters: "
+                                    f"{', '.join(list(MATERIAL_KEYS) + list(declared))})")
+        material = (HairMaterial.from_mapping(props) if sigma_a_of is None
+                    else HairMaterial.from_mapping(props, sigma_a_of))
+        options, sample_options = [], []
+        for name, o in declared.items():
+            if o.applies == "fiber" or name not in props:
+                continue
+            (sample_options if o.applies == "sample" else options).append((name, o.check(props.get(name))))
+        return cls(model_name, material, tuple(sorted(options)), tuple(sorted(sample_options)))
 
     def fiber(self) -> Fiber:
-        return Fiber(eta=self.eta, beta=self.beta, alpha=math.radians(self.alpha_deg), mu_a=list(self.sigma_a),
-                     microfacets=self.microfacets)
+        return self.material.fiber()
 
-    def options(self) -> dict:
-        if self.model_name == "huang2022":
-            return {"max_order": self.max_order, "energy_compensation": self.energy_compensation}
-        return {"n_nodes": self.n_nodes, **({"widths": self.widths} if self.widths is not None else {})}
+    def model_options(self) -> dict:
+        return dict(self.options)
 
-    def sample_options(self) -> dict:
-        """Keyword arguments of the model's ``sample`` (the fixed-point samplers' iteration cap)."""
-        return {} if self.model_name == "huang2022" else {"iterations": self.iterations}
+    def sample_kwargs(self) -> dict:
+        """Keyword arguments of the model's ``sample`` (e.g. the fixed-point sampler's iteration cap)."""
+        return dict(self.sample_options)
 
 
-def _rgb_of(value) -> tuple[float, float, float]:
-    """sigma_a as three floats: a Mitsuba colour/texture value, a number, three numbers, or a
-    scene-dict ``{"type": "rgb", "value": ...}``."""
-    if isinstance(value, dict):
-        if value.get("type") != "rgb" or "value" not in value:
-            raise FiberlabError(f"sigma_a must be an rgb value, got {value!r}")
-        value = value["value"]
-    try:
-        rgb = [float(value)] * 3 if isinstance(value, (int, float)) else [float(x) for x in value]
-    except (TypeError, ValueError):
-        raise FiberlabError(f"sigma_a must be three numbers, got {value!r}") from None
-    if len(rgb) != 3:
-        raise FiberlabError(f"sigma_a must be three numbers, got {value!r}")
-    return tuple(rgb)
+def register(variant: str | None = None) -> tuple[str, ...]:
+    """Register ``fiberlab_<name>`` for every name of :func:`plugin_names` with Mitsuba's current
+    variant (or set ``variant`` first); returns the plugin names (:func:`fiberlab.mitsuba.register`)."""
+    if variant is not None:
+        mi.set_variant(variant)
+    if mi.variant() is None:
+        raise FiberlabError("set a Mitsuba variant first (e.g. mi.set_variant('llvm_ad_rgb')) or pass variant=")
+    if "spectral" in mi.variant() or "mono" in mi.variant():
+        raise FiberlabError(f"the fiberlab plugins need an RGB variant, got {mi.variant()!r}")
+
+    def factory(model):
+        def make(props):
+            try:
+                return FiberBSDF(props, model)
+            except FiberlabError as e:      # Mitsuba reports plugin errors with their message
+                raise ValueError(f"{PREFIX}{model}: {e}") from None
+        return make
+
+    plugins = plugin_names()
+    for plugin in plugins:
+        mi.register_bsdf(plugin, factory(plugin[len(PREFIX):]))
+    return plugins
+
+
+def parameter_table(model_name: str) -> list[tuple[str, str, str, str]]:
+    """(parameter, type, default, meaning) of ``fiberlab_<model_name>``: the material's, then the
+    model's declared plugin options (docs/plugins.md)."""
+    from .. import models
+
+    return material_table() + option_table(models.model_class(model_name).options, plugin_only=True)
+
+
+def parameters_markdown() -> str:
+    """docs/plugins.md's parameter tables: the material's, then each plugin's options (what
+    ``tests/test_mitsuba_plugins.py`` holds the page to)."""
+    from .. import models
+
+    def table(rows):
+        return "\n".join(["| parameter | type | default | meaning |", "|---|---|---|---|"]
+                          + [f"| `{n}` | {k} | {d} | {m} |" for n, k, d, m in rows])
+
+    parts = ["Every plugin (the material, :class:`HairMaterial`):", "", table(material_table())]
+    for plugin in plugin_names():
+        name = plugin[len(PREFIX):]
+        rows = option_table(models.model_class(name).options, plugin_only=True)
+        parts += ["", f"`{plugin}` also takes:" if rows else f"`{plugin}` takes no other parameter.", ""]
+        if rows:
+            parts.append(table(rows))
+    return "\n".join(parts).replace(":class:`HairMaterial`", "`fiberlab.render.material.HairMaterial`") + "\n"
 
 
 def _variant_backend() -> str:
@@ -228,8 +207,8 @@ def model_for(material: PluginMaterial):
     from .. import models
 
     # built outside the lock: a wait below may run another plugin's construction on this thread
-    model = models.get(material.model_name, material.fiber(), backend=key[1], **material.options())
-    _warm_up(model, material.sample_options())
+    model = models.get(material.model_name, material.fiber(), backend=key[1], **material.model_options())
+    _warm_up(model, material.sample_kwargs())
     dr.sync_thread()
     with _MODELS_LOCK:
         _MODELS[key] = model
@@ -247,10 +226,10 @@ def prepare(scene: dict) -> int:
     def walk(d):
         nonlocal found
         if isinstance(d, dict):
-            kind = d.get("type")
-            if isinstance(kind, str) and kind in PLUGINS:
+            model = plugin_model(d.get("type"))
+            if model is not None:
                 props = {k: v for k, v in d.items() if k != "type"}
-                model_for(PluginMaterial.from_mapping(PLUGINS[kind], props))
+                model_for(PluginMaterial.from_mapping(model, props))
                 found += 1
             for v in d.values():
                 walk(v)
@@ -274,7 +253,7 @@ class FiberBSDF(mi.BSDF):
     def __init__(self, props, model_name: str):
         mi.BSDF.__init__(self, props)
         self.model_name = model_name
-        self.material = PluginMaterial.from_mapping(model_name, props, sigma_a_of=lambda v: (float(x) for x in v))
+        self.material = PluginMaterial.from_mapping(model_name, props, sigma_a_of=lambda v: tuple(float(x) for x in v))
         flags = (mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.GlossyTransmission
                  | mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide | mi.BSDFFlags.NonSymmetric)
         self.m_flags = flags
@@ -282,12 +261,11 @@ class FiberBSDF(mi.BSDF):
         self.model = model_for(self.material)
 
     # the parameters, as Mitsuba's hair names them
-    eta = property(lambda self: self.material.eta)
-    beta = property(lambda self: self.material.beta)
-    alpha_deg = property(lambda self: self.material.alpha_deg)
-    sigma_a = property(lambda self: self.material.sigma_a)
-    iterations = property(lambda self: self.material.iterations)
-    options = property(lambda self: self.material.options())
+    eta = property(lambda self: self.material.material.eta)
+    beta = property(lambda self: self.material.material.beta)
+    alpha_deg = property(lambda self: self.material.material.alpha_deg)
+    sigma_a = property(lambda self: self.material.material.sigma_a_rgb())
+    options = property(lambda self: {**self.material.model_options(), **self.material.sample_kwargs()})
 
     # -- frames ---------------------------------------------------------------------------------------
     def _fiber(self, v):
@@ -309,7 +287,7 @@ class FiberBSDF(mi.BSDF):
             u_g1, u_g2 = _demux(F(sample2.x), UInt32, F)
             u_m1, u_m2 = _demux(F(sample2.y), UInt32, F)
             u = [u_h, u_p, u_g1, u_g2, u_m1, u_m2]
-        wo, weight, pdf = m.sample(self._fiber(si.wi), u, **self.material.sample_options())
+        wo, weight, pdf = m.sample(self._fiber(si.wi), u, **self.material.sample_kwargs())
         bs = dr.zeros(mi.BSDFSample3f)
         bs.wo = mi.Vector3f(mi.Float(wo[1]), mi.Float(wo[0]), mi.Float(wo[2]))
         pdf = mi.Float(pdf)
@@ -352,12 +330,10 @@ class FiberBSDF(mi.BSDF):
                    if key in changed}
         if "sigma_a" in changed:
             updates["sigma_a"] = tuple(float(c[0]) for c in p["sigma_a"])
-        material = replace(self.material, **updates)
-        material.check()
+        material = replace(self.material, material=replace(self.material.material, **updates))
         # called by SceneParameters.update() on the caller's thread, outside loading and recording
         self.material, self.model = material, model_for(material)
 
     def to_string(self):
         return (f"{type(self).__name__}[model={self.model_name}, eta={self.eta}, beta={self.beta}, "
-                f"alpha={self.alpha_deg} deg, sigma_a={self.sigma_a}, {self.options}, "
-                f"{self.material.sample_options()}]")
+                f"alpha={self.alpha_deg} deg, sigma_a={self.sigma_a}, {self.options}]")

@@ -2,7 +2,7 @@
 lights, the path tracer, and the fiber BSDF of a chosen model.
 
     from fiberlab.render.scenes import HairMaterial, load_scene, render, write_image
-    scene = load_scene("wavy", model="chiang", light="env", res=(256, 256), strands=2000)
+    scene = load_scene("wavy", model="chiang2016", light="env", res=(256, 256), strands=2000)
     rgb = render(scene, spp=64, seed=0)           # (H, W, 3) float32, linear radiance
     write_image("hair.png", rgb)                  # sRGB PNG; .exr stays linear
 
@@ -25,11 +25,11 @@ point       a point light at the area light's centre
 constant    a uniform white environment (radiance 1): the furnace test's light
 ==========  ==================================================================================
 
-Models: ``chiang`` is Mitsuba's own ``hair`` BSDF (Chiang et al. 2016); ``nonsep``, ``deon2011`` and
-``huang2022`` are fiberlab's plugins (``fiberlab_nonsep``, ``fiberlab_deon2011``, ``fiberlab_huang2022``,
-Beckmann microfacets), registered by
-``fiberlab.mitsuba.register()`` on first use. :func:`bsdf_dict` is the one place that maps a model
-and a :class:`HairMaterial` to a Mitsuba BSDF dict.
+Models: every registered model (:func:`render_models`). ``chiang2016`` renders with Mitsuba's own
+``hair`` BSDF (Chiang et al. 2016), its pbrt roughnesses derived from the material's Beckmann beta
+as the library's ``chiang2016`` derives them; the others with fiberlab's plugin ``fiberlab_<name>``,
+registered on first use. :func:`bsdf_dict` is the one place that maps a model, a
+:class:`~fiberlab.render.material.HairMaterial` and the model's options to a Mitsuba BSDF dict.
 
 Rendering uses Mitsuba's ``path`` integrator (next-event estimation with multiple importance
 sampling). Hair needs many bounces (light diffuses through the volume of fibers: with eumelanin
@@ -39,33 +39,31 @@ roulette from depth 5 keeps the cost of deep paths low without bias.
 from __future__ import annotations
 
 import hashlib
-import importlib
 import math
 import os
 import tempfile
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
 from .. import backend as _backend  # noqa: F401  (libLLVM selection before Dr.Jit loads)
+from .. import models as _models
 from ..errors import FiberlabError
-from ..microfacets import DISTRIBUTIONS, check_distribution
+from ..microfacets import DISTRIBUTIONS
+from .material import HairMaterial
 from .curves import curve_shape
 from .hair_geometry import Strands, hair_ball, hair_patch, rotation_x
 from .hairfile import read_hair
 
 SCENES = ("straight", "wavy", "curly", "ball")
 LIGHTS = ("env", "area", "point", "constant")
-MODELS = ("nonsep", "deon2011", "huang2022", "chiang", "fiberlab2026")
 CURVES = ("bspline", "linear")
 VARIANT = "llvm_ad_rgb"
 DEFAULT_MAX_DEPTH = 64
 DEFAULT_STRANDS = {"straight": 2000, "wavy": 2000, "curly": 2000, "ball": 3000}
-#: the fiberlab plugin type of each fiberlab model (Chiang is Mitsuba's own ``hair``)
-PLUGIN_TYPES = {"nonsep": "fiberlab_nonsep", "deon2011": "fiberlab_deon2011", "huang2022": "fiberlab_huang2022",
-                "fiberlab2026": "fiberlab_fiberlab2026"}
+#: the model Mitsuba renders with its own ``hair`` BSDF
+HAIR_MODEL = "chiang2016"
 # Samples traced per mi.render call: bounds the wavefront (memory ~ a few hundred bytes per lane)
 # and sets how often the progress bar moves.
 _PASS_SAMPLES = 1 << 19
@@ -80,144 +78,76 @@ AREA_RADIANCE = 120.0
 POINT_INTENSITY = 480.0
 
 
-# ---- material --------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class HairMaterial:
-    """Fiber parameters shared by every model, named as in fiberlab (``alpha`` in degrees, as
-    Mitsuba's ``scale_tilt``).
-
-    ===========  =========  ====================================================================
-    eta          1.55       index of refraction of the fiber (keratin)
-    beta         0.3        Beckmann roughness; Mitsuba's ``hair`` gets it as both its
-                            longitudinal and azimuthal roughness (as ``fiberlab bench eval``)
-    alpha_deg    2.0        scale tilt in degrees (Mitsuba's ``scale_tilt`` default)
-    eumelanin    1.3        melanin concentrations, defaults as Mitsuba's ``hair`` and the fiberlab
-    pheomelanin  0.2        plugins (dark brown: sigma_a = 1.3 (0.419, 0.697, 1.37) + 0.2 (0.187,
-                            0.4, 1.05) per unit radius); ``--eumelanin 0.8 --pheomelanin 0``
-                            is the medium brown of the docs' gallery
-    sigma_a      None       RGB absorption per unit fiber radius; replaces the melanins if given
-    widths       derived    nonsep only: ``derived`` or ``printed`` lobe widths
-    iterations   None       fiberlab plugins: fixed-point sampling iterations (None: the plugin's)
-    microfacets  beckmann   huang2022 only: the microfacet distribution, ``beckmann`` or ``ggx``
-                            (the other plugins and Mitsuba's ``hair`` are Beckmann-based)
-    ===========  =========  ====================================================================
-
-    beta 0.3 gives a broad but visible primary highlight at the resolutions rendered here.
-    """
-
-    eta: float = 1.55
-    beta: float = 0.3
-    alpha_deg: float = 2.0
-    eumelanin: float = 1.3
-    pheomelanin: float = 0.2
-    sigma_a: tuple[float, float, float] | None = None
-    widths: str = "derived"
-    iterations: int | None = None
-    microfacets: str = "beckmann"
-
-    def __post_init__(self):
-        for name in ("eta", "beta", "alpha_deg", "eumelanin", "pheomelanin"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise FiberlabError(f"hair material: {name} must be a finite number, got {v!r}")
-        if self.eta <= 1.0:
-            raise FiberlabError(f"hair material: eta must be > 1, got {self.eta}")
-        if not 0.0 < self.beta <= 1.0:
-            raise FiberlabError(f"hair material: beta must be in (0, 1], got {self.beta}")
-        if abs(self.alpha_deg) >= 45:
-            raise FiberlabError(f"hair material: alpha_deg must be within (-45, 45), got {self.alpha_deg}")
-        if self.eumelanin < 0 or self.pheomelanin < 0:
-            raise FiberlabError("hair material: melanin concentrations must be >= 0")
-        if self.sigma_a is not None:
-            try:
-                s = tuple(float(x) for x in self.sigma_a)
-            except (TypeError, ValueError):
-                raise FiberlabError(f"hair material: sigma_a must be three numbers, got {self.sigma_a!r}") from None
-            if len(s) != 3 or not all(math.isfinite(x) and x >= 0 for x in s):
-                raise FiberlabError(f"hair material: sigma_a must be three finite numbers >= 0, got {self.sigma_a!r}")
-            object.__setattr__(self, "sigma_a", s)
-        if self.widths not in ("derived", "printed"):
-            raise FiberlabError(f"hair material: widths must be 'derived' or 'printed', got {self.widths!r}")
-        if self.iterations is not None and (isinstance(self.iterations, bool) or not isinstance(self.iterations, int)
-                                            or self.iterations < 1):
-            raise FiberlabError(f"hair material: iterations must be a positive integer, got {self.iterations!r}")
-        object.__setattr__(self, "microfacets", check_distribution(self.microfacets))
-
-    def absorption_props(self) -> dict:
-        """Mitsuba's way of giving the absorption: ``sigma_a`` as an RGB, or the two melanins."""
-        if self.sigma_a is not None:
-            return {"sigma_a": {"type": "rgb", "value": list(self.sigma_a)}}
-        return {"eumelanin": float(self.eumelanin), "pheomelanin": float(self.pheomelanin)}
+# ---- material and BSDF ---------------------------------------------------------------------
+def render_models() -> tuple[str, ...]:
+    """The models a scene can be rendered with: every registered model with a plugin, and
+    ``chiang2016`` (Mitsuba's ``hair``)."""
+    return tuple(n for n in _models.names() if n == HAIR_MODEL or _models.model_class(n).plugin)
 
 
 def _check_model(model: str) -> str:
-    if model not in MODELS:
-        raise FiberlabError(f"unknown model {model!r}; available: {', '.join(MODELS)}")
+    if model not in render_models():
+        raise FiberlabError(f"unknown model {model!r}; available: {', '.join(render_models())}")
     return model
-
-
-def plugins_available() -> bool:
-    """Whether ``fiberlab.mitsuba`` (the BSDF plugins) can be imported."""
-    try:
-        importlib.import_module("fiberlab.mitsuba")
-    except ModuleNotFoundError as e:
-        if e.name in ("fiberlab.mitsuba", "fiberlab"):
-            return False
-        raise
-    return True
-
-
-def model_available(model: str) -> bool:
-    """Whether ``model`` can be rendered here (``chiang`` always; the others need the plugins)."""
-    return _check_model(model) == "chiang" or plugins_available()
 
 
 _registered = False
 
 
 def ensure_plugins() -> None:
-    """Register fiberlab's BSDF plugins with Mitsuba once (``fiberlab.mitsuba.register()``), or
-    say clearly that they are not there."""
+    """Register fiberlab's BSDF plugins with Mitsuba once (in the scenes' variant)."""
     global _registered
     if _registered:
         return
-    if not plugins_available():
-        raise FiberlabError("the fiberlab Mitsuba plugins are not available (no module fiberlab.mitsuba): "
-                            "render with --model chiang (Mitsuba's hair)")
     _set_variant()
-    importlib.import_module("fiberlab.mitsuba").register()
+    from .plugins import register
+
+    register()
     _registered = True
 
 
-def bsdf_dict(model: str, material: HairMaterial | None = None) -> dict:
-    """The Mitsuba BSDF dict of ``model`` ("chiang", "nonsep", "deon2011") with ``material``.
+def bsdf_dict(model: str, material: HairMaterial | None = None, options: dict | None = None) -> dict:
+    """The Mitsuba BSDF dict of ``model`` with ``material`` and the model's ``options`` (its
+    declared plugin options, checked; e.g. ``{"widths": "printed"}`` for nonsep).
 
-    "chiang" -> Mitsuba's ``hair`` (beta as both roughnesses, alpha as scale_tilt, eta as int_ior);
-    "nonsep" / "deon2011" -> ``fiberlab_<model>`` with eta, beta, alpha (degrees), the absorption
-    (sigma_a RGB or eumelanin/pheomelanin), ``widths`` (nonsep) and ``iterations`` (when set).
-    Registers the fiberlab plugins on first use (FiberlabError when they are not available)."""
+    ``chiang2016`` -> Mitsuba's ``hair``: eta as ``int_ior``, alpha as ``scale_tilt``, and its
+    ``longitudinal_roughness`` / ``azimuthal_roughness`` (pbrt's beta_m, beta_n) derived from the
+    Beckmann beta as :class:`~fiberlab.models.chiang2016.Chiang2016` derives them (options:
+    ``beta_m`` / ``beta_n`` given directly). Every other model -> ``fiberlab_<model>`` with the
+    material's parameters and the options. Registers the fiberlab plugins on first use."""
     m = material if material is not None else HairMaterial()
     if not isinstance(m, HairMaterial):
         raise FiberlabError(f"material must be a HairMaterial, got {type(m).__name__}")
-    if m.microfacets != DISTRIBUTIONS[0] and _check_model(model) != "huang2022":
-        raise FiberlabError(f"microfacets {m.microfacets!r} applies to huang2022's plugin only ({model} renders "
-                            "Beckmann fibers)")
-    if _check_model(model) == "chiang":
-        return {"type": "hair", "longitudinal_roughness": float(m.beta), "azimuthal_roughness": float(m.beta),
+    _check_model(model)
+    cls = _models.model_class(model)
+    declared = [o for o in cls.options if o.plugin or model == HAIR_MODEL]
+    table = {o.name: o for o in declared if o.applies != "fiber"}
+    opts = {}
+    for name, value in dict(options or {}).items():
+        if name not in table:
+            raise FiberlabError(f"{model} has no option {name!r} to render with (its options: "
+                                f"{', '.join(table) or 'none'})")
+        opts[name] = table[name].check(value)
+    if m.microfacets != DISTRIBUTIONS[0] and not any(o.applies == "fiber" and o.name == "microfacets" for o in declared):
+        raise FiberlabError(f"microfacets {m.microfacets!r}: {model} renders Beckmann fibers (the models that "
+                            "take a distribution: " + ", ".join(n for n in render_models() if any(
+                                o.name == "microfacets" for o in _models.model_class(n).options)) + ")")
+    if model == HAIR_MODEL:
+        from ..models.chiang2016 import beta_m_from_beckmann, beta_n_from_beckmann
+
+        if not m.beta > 0.0 and (opts.get("beta_m") is None or opts.get("beta_n") is None):
+            raise FiberlabError(f"{HAIR_MODEL} derives its roughnesses from beta > 0, got beta = {m.beta}")
+        unknown = set(opts) - {"beta_m", "beta_n"}
+        if unknown:
+            raise FiberlabError(f"{HAIR_MODEL} renders with Mitsuba's hair, which takes beta_m and beta_n only "
+                                f"(not {sorted(unknown)[0]})")
+        beta_m = opts.get("beta_m") or beta_m_from_beckmann(m.beta)
+        beta_n = opts.get("beta_n") or beta_n_from_beckmann(m.beta)
+        return {"type": "hair", "longitudinal_roughness": float(beta_m), "azimuthal_roughness": float(beta_n),
                 "scale_tilt": float(m.alpha_deg), "int_ior": float(m.eta), "ext_ior": 1.0,
                 **m.absorption_props()}
     ensure_plugins()
-    d = {"type": PLUGIN_TYPES[model], "eta": float(m.eta), "beta": float(m.beta), "alpha": float(m.alpha_deg),
-         **m.absorption_props()}
-    if model == "nonsep":
-        d["widths"] = m.widths
-    if m.microfacets != DISTRIBUTIONS[0]:
-        d["microfacets"] = m.microfacets
-    if m.iterations is not None:
-        if model == "huang2022":
-            raise FiberlabError("iterations applies to the fixed-point samplers (nonsep, deon2011), not huang2022")
-        d["iterations"] = int(m.iterations)
-    return d
+    return {"type": f"fiberlab_{model}", **m.bsdf_props(), **opts}
 
 
 # ---- geometry --------------------------------------------------------------------------------
@@ -387,13 +317,14 @@ def check_resolution(res) -> tuple[int, int]:
     return w, h
 
 
-def scene_dict(scene: str = "straight", model: str = "chiang", light: str = "env", *,
-               material: HairMaterial | None = None, strands: int | None = None, res=(256, 256),
+def scene_dict(scene: str = "straight", model: str = HAIR_MODEL, light: str = "env", *,
+               material: HairMaterial | None = None, model_options: dict | None = None,
+               strands: int | None = None, res=(256, 256),
                max_depth: int = DEFAULT_MAX_DEPTH, curve: str = "bspline", hair_seed: int = 0,
                hair: Strands | None = None, cache: str | os.PathLike | None = None) -> dict:
     """The Mitsuba scene dict: hair of ``scene`` (or the given ``hair`` Strands, e.g. from
     :func:`hair_file_strands`) as a ``bsplinecurve`` (``curve="linear"``: ``linearcurve``) with the
-    ``model``'s BSDF, ``light`` (``+``-separated), the framing camera at ``res`` = (width, height),
+    ``model``'s BSDF (with ``model_options``, :func:`bsdf_dict`), ``light`` (``+``-separated), the framing camera at ``res`` = (width, height),
     and the ``path`` integrator with ``max_depth``. ``hair_seed`` seeds the generated hair. The hair's curve file is written once per
     geometry into the cache directory (named by a hash of its contents)."""
     _set_variant()
@@ -402,7 +333,7 @@ def scene_dict(scene: str = "straight", model: str = "chiang", light: str = "env
     if isinstance(max_depth, bool) or not isinstance(max_depth, (int, np.integer)) or max_depth < 1:
         raise FiberlabError(f"max_depth must be a positive integer, got {max_depth!r}")
     res = check_resolution(res)
-    bsdf = bsdf_dict(model, material)
+    bsdf = bsdf_dict(model, material, model_options)
     generated = hair is None
     if generated:
         hair = scene_strands(scene, strands, hair_seed)
@@ -460,18 +391,20 @@ def _ball_sphere(hair: Strands) -> tuple[list[float], float]:
     return c.tolist(), r * 0.985     # just inside the roots, so every strand leaves the surface
 
 
-def load_scene(scene: str = "straight", model: str = "chiang", light: str = "env", **options):
+def load_scene(scene: str = "straight", model: str = HAIR_MODEL, light: str = "env", **options):
     """``mitsuba.load_dict(scene_dict(...))``; Mitsuba's loading errors become FiberlabErrors.
 
-    A fiberlab plugin's model is built first, on this thread (``fiberlab.mitsuba.prepare``), and
+    A fiberlab plugin's model is built first, on this thread (:func:`~fiberlab.render.plugins.prepare`), and
     the scene is loaded serially (``parallel=False``: a handful of objects), so that no Dr.Jit work
     runs inside Mitsuba's loader tasks (see :mod:`fiberlab.mitsuba`)."""
     import mitsuba as mi
 
     d = scene_dict(scene, model, light, **options)
     try:
-        if model in PLUGIN_TYPES:
-            importlib.import_module("fiberlab.mitsuba").prepare(d)
+        if model != HAIR_MODEL:
+            from .plugins import prepare
+
+            prepare(d)
         return mi.load_dict(d, parallel=False)
     except RuntimeError as e:
         raise FiberlabError(f"Mitsuba could not load the {scene} scene: {str(e).splitlines()[-1]}") from None
@@ -569,23 +502,19 @@ def write_image(path, rgb: np.ndarray, exposure: float = 0.0) -> Path:
 COMPARE_LABEL_HEIGHT = 26     # pixels of the title strip above each panel, at least (two lines of text)
 
 
-def compare_models() -> tuple[tuple[str, str], str]:
-    """The two columns of the Fig. 8 layout: (previous model, new model) and a note. The paper's
-    Fig. 8 shows d'Eon et al. 2011 ("previous") against the non-separable model; without the
-    fiberlab plugins both columns fall back to Mitsuba's ``hair`` (Chiang), said in the note."""
-    if plugins_available():
-        return ("deon2011", "nonsep"), ""
-    return ("chiang", "chiang"), ("the fiberlab Mitsuba plugins are not available: both columns are rendered "
-                                  "with Mitsuba's hair (chiang) as a stand-in for deon2011 | nonsep")
+#: the two columns of the Fig. 8 layout: the paper's "previous" model (d'Eon et al. 2011) and its own
+COMPARE_MODELS = ("deon2011", "nonsep")
 
 
 def compare_panels(scene: str = "wavy", models: Sequence[str] | None = None,
                    lights: Sequence[str] = ("env", "area"), *, spp: int = 64, seed: int = 0,
-                   progress: Callable[[int, int], None] | None = None, **options) -> dict:
+                   progress: Callable[[int, int], None] | None = None, column_options: dict | None = None,
+                   **options) -> dict:
     """Renders of every (light, model) pair, keyed by (light, model): the same geometry, seed and
-    spp for all. ``options`` go to :func:`scene_dict` (res, strands, material, max_depth, hair, ...)."""
+    spp for all. ``options`` go to :func:`scene_dict` (res, strands, material, max_depth, hair, ...),
+    ``column_options`` {model: its options} to each model's BSDF."""
     if models is None:
-        models = compare_models()[0]
+        models = COMPARE_MODELS
     models, lights = list(models), list(lights)
     if not models or not lights:
         raise FiberlabError("compare needs at least one model and one light")
@@ -597,7 +526,7 @@ def compare_panels(scene: str = "wavy", models: Sequence[str] | None = None,
         for model in models:
             if (light, model) in panels:
                 continue
-            sc = load_scene(scene, model, light, **options)
+            sc = load_scene(scene, model, light, model_options=(column_options or {}).get(model), **options)
             cb = None if progress is None else (lambda d, t, b=base: progress(b + d, total))
             panels[(light, model)] = render(sc, spp, seed, cb)
             base += spp
@@ -659,8 +588,7 @@ def _wrap_label(draw, text: str, width: int) -> list[str]:
     return out
 
 
-def compare_label(model: str, light: str, material: HairMaterial | None = None, spp: int | None = None,
-                  stand_in: bool = False) -> str:
+def compare_label(model: str, light: str, material: HairMaterial | None = None, spp: int | None = None) -> str:
     """The title strip of one Fig. 8 panel, two lines: model and light, then material and spp, e.g.
     ``nonsep | env`` / ``eta 1.55, b 0.3, a 2deg, eu 1.3 ph 0.2, 64 spp`` (a comma between the
     groups, where a narrow panel's label wraps)."""
@@ -669,7 +597,7 @@ def compare_label(model: str, light: str, material: HairMaterial | None = None, 
         absorption = "sigma_a " + ",".join(f"{x:.3g}" for x in m.sigma_a)
     else:
         absorption = f"eu {m.eumelanin:g} ph {m.pheomelanin:g}"
-    name = f"{model} (no plugins)" if stand_in else model
+    name = model
     second = f"eta {m.eta:g}, b {m.beta:g}, a {m.alpha_deg:g}deg, {absorption}" + (f", {spp} spp" if spp else "")
     return f"{name} | {light}\n{second}"
 
@@ -691,7 +619,7 @@ def write_compare(path, panels: dict, models, lights, labels=None, exposure: flo
 
 
 # ---- one call: scene -> file -------------------------------------------------------------------
-def render_file(output, scene: str = "straight", model: str = "chiang", light: str = "env", *, spp: int = 64,
+def render_file(output, scene: str = "straight", model: str = HAIR_MODEL, light: str = "env", *, spp: int = 64,
                 seed: int = 0, exposure: float = 0.0, progress: Callable[[int, int], None] | None = None,
                 **options) -> tuple[Path, np.ndarray]:
     """Check ``output`` (.png / .exr, writable), build and render the scene (``options`` as for

@@ -45,16 +45,10 @@ Metrics = Callable
 
 
 def default_metrics() -> Metrics:
-    """THE METRICS HOOK: the function `fiberlab suite run` computes the model metrics with unless
-    ``--no-metrics`` (imported lazily: fiberlab.analysis.metrics.model_metrics)."""
-    try:
-        from ..analysis.metrics import model_metrics
-    except ImportError as e:
-        if getattr(e, "name", None) == "fiberlab.analysis.metrics" or "model_metrics" in str(e):
-            raise FiberlabError("metrics requested but fiberlab.analysis.metrics.model_metrics is not "
-                                "available in this installation; run with --no-metrics (a later "
-                                "`suite run` with metrics fills them in)") from None
-        raise FiberlabError(f"cannot import the metrics ({type(e).__name__}: {e})") from None
+    """The function `fiberlab suite run` computes the model metrics with unless ``--no-metrics``
+    (:func:`fiberlab.analysis.metrics.model_metrics`)."""
+    from ..analysis.metrics import model_metrics
+
     return model_metrics
 
 
@@ -151,7 +145,7 @@ def compute_metrics(metrics: Metrics, sim, mu_a) -> np.ndarray:
                             f"got {getattr(out, 'dims', type(out).__name__)}")
     out = out.transpose(*dims)
     try:
-        out = out.sel(model=list(st.MODELS), measure=list(MEASURES), lobe_total=list(LOBES_TOTAL))
+        out = out.sel(model=list(st.scored_models()), measure=list(MEASURES), lobe_total=list(LOBES_TOTAL))
         out = out.sel(mu_a=list(mu_a))
     except KeyError as e:
         raise FiberlabError(f"the metrics lack a coordinate value the store has: {e}") from None
@@ -193,6 +187,7 @@ def run_task(store_path, task: Task, mu_a, rays: int, metrics: Optional[Metrics]
     extra = {}
     if metrics is not None:
         try:
+            st.register_store_models(store_path)
             sim = st.simulation_dataset(arrays, task.coords, mu_a, rays, int(arrays["seed"]), seconds,
                                         microfacets=task.microfacets)
             arrays["metrics"] = compute_metrics(metrics, sim, mu_a)
@@ -217,6 +212,7 @@ def fill_metrics(store_path, task: Task, mu_a, metrics: Metrics, drjit_threads: 
     if damaged:
         raise FiberlabError(f"task {task.key}: damaged chunks ({', '.join(damaged)}); cannot fill its metrics")
     try:
+        st.register_store_models(store_path)
         sim = st.task_simulation(store_path, task.index)
         values = compute_metrics(metrics, sim, mu_a)
     except Exception as e:

@@ -41,7 +41,7 @@ import xarray as xr
 from .. import integrity
 from ..errors import FiberlabError
 from ..analysis.measures import LOBES_TOTAL, MEASURES
-from ..analysis.metrics import MODELS  # the models scored: the store's `model` coordinate, fixed at creation
+from ..analysis.metrics import MODELS, scored_models  # the store's `model` coordinate, fixed at creation
 from ..grid import DEFAULT_RESOLUTION, LOBES, LatLong
 from ..simulator.tracer import RANDOM_STREAMS
 from .grid import DEFAULT_MICROFACETS, TASK_AXES, SuiteGrid, Task
@@ -82,7 +82,7 @@ def _coords(grid: SuiteGrid) -> dict:
         "eta": list(grid.eta), "beta": list(grid.beta), "alpha": list(grid.alpha),
         "theta_i": list(grid.theta_i), "mu_a": list(grid.mu_a),
         "lobe": list(LOBES), "lobe_total": list(LOBES_TOTAL), "measure": list(MEASURES),
-        "model": list(MODELS), "cause": list(LOSS_CAUSES),
+        "model": list(scored_models()), "cause": list(LOSS_CAUSES),
         **LatLong(*DEFAULT_RESOLUTION).coords(),
     }
 
@@ -113,10 +113,28 @@ def _skeleton(grid: SuiteGrid, rays: int) -> tuple[xr.Dataset, dict]:
     ds["rays"].attrs.update(long_name="rays of the whole task, both halves (0 = task not written)")
     ds.attrs.update(kind=KIND, version=__version__, random_streams=RANDOM_STREAMS, created=timestamp(),
                     **{INVENTORY_ATTR: "each done task's marker lists its chunk files, sizes and sha256"},
-                    grid=grid.to_json(), rays=int(rays),
+                    grid=grid.to_json(), rays=int(rays), model_paths=json.dumps(_user_model_paths()),
                     resolution=list(DEFAULT_RESOLUTION), seeds="sha256 of the task's float64 coordinates, "
                     "see fiberlab.suite.grid.task_seed")
     return ds, encoding
+
+
+def _user_model_paths() -> dict:
+    """{name: "module:Class"} of the scored models registered from outside the package."""
+    from .. import models
+
+    return {n: models.locate(n) for n in scored_models() if n not in MODELS}
+
+
+def register_store_models(path) -> None:
+    """Register the models a store scores that this process lacks (a worker process of the suite
+    imports them by the paths recorded at creation)."""
+    from .. import models
+
+    paths = json.loads(_attrs(Path(path)).get("model_paths", "{}") or "{}")
+    for name, where in paths.items():
+        if name not in models.names():
+            models.register(where)
 
 
 def timestamp() -> str:
@@ -165,10 +183,10 @@ def create_store(path, grid: SuiteGrid, rays: int) -> Path:
                 "neighbouring paths, docs/simulator.md \"Random streams\"); it stays readable by suite "
                 "status and report but cannot be resumed with new traces: use a new --store")
         stored = [str(x) for x in open_store(path)["model"].values]
-        if stored != list(MODELS):
+        if stored != list(scored_models()):
             raise FiberlabError(
-                f"{path}: this store holds metrics of the models {', '.join(stored)}; this fiberlab scores "
-                f"{', '.join(MODELS)}; use a new --store (the simulations cannot be reused in place)")
+                f"{path}: this store holds metrics of the models {', '.join(stored)}; this process scores "
+                f"{', '.join(scored_models())} (register the same models, or use a new --store)")
         return path
     if not path.parent.is_dir():       # never created: a typo in the path fails here, not after a run
         raise FiberlabError(f"{path}: directory {path.parent} does not exist (fiberlab does not create directories)")
@@ -424,7 +442,7 @@ def simulation_dataset(arrays: Mapping[str, np.ndarray], coords: Mapping[str, fl
     return ds
 
 
-__all__ = ["MODELS", "VARIABLES", "create_store", "open_store", "task_status", "damaged_chunks", "damaged_metadata",
+__all__ = ["MODELS", "scored_models", "register_store_models", "VARIABLES", "create_store", "open_store", "task_status", "damaged_chunks", "damaged_metadata",
            "check_intact", "verify_store", "INVENTORY_ATTR", "store_grid", "store_microfacets", "store_rays",
            "write_task", "write_marker", "read_marker", "new_marker", "marker_path", "task_simulation",
            "simulation_dataset"]

@@ -156,6 +156,16 @@ def _print(out, line: str) -> None:
         out.print(line)
 
 
+def hair_peer(m: dict, sigma_a) -> dict:
+    """Mitsuba's ``hair`` for the bench material ``m`` (its pbrt roughnesses from the Beckmann beta,
+    as ``fiberlab render --model chiang2016`` renders it: :func:`fiberlab.render.scenes.bsdf_dict`)."""
+    from ..render.material import HairMaterial
+    from ..render.scenes import bsdf_dict
+
+    return bsdf_dict("chiang2016", HairMaterial(eta=m["eta"], beta=m["beta"], alpha_deg=m["alpha_deg"],
+                                                sigma_a=tuple(sigma_a)))
+
+
 def eval_directions(n: int, seed: int):
     """n random pairs (wi, wo) of unit vectors, float32, in fiberlab's fiber frame (axis +x); wi has
     z >= 0 (Mitsuba's hair wants si.wi in the front hemisphere of its local frame, whose z is ours)."""
@@ -192,10 +202,7 @@ def bench_eval(rays: int, out, repeats: int = EVAL_REPEATS) -> dict:
     mi.set_variant("llvm_ad_rgb")
     try:
         def hair_bsdf(sigma_a):
-            return mi.load_dict({"type": "hair", "longitudinal_roughness": m["beta"],
-                                 "azimuthal_roughness": m["beta"], "scale_tilt": m["alpha_deg"],
-                                 "int_ior": m["eta"], "ext_ior": 1.0,
-                                 "sigma_a": {"type": "rgb", "value": list(sigma_a)}})
+            return mi.load_dict(hair_peer(m, sigma_a))
 
         hair = hair_bsdf(m["sigma_a"])
         ctx = mi.BSDFContext()
@@ -284,9 +291,7 @@ def bench_sample(rays: int, out, repeats: int = EVAL_REPEATS) -> dict:
     previous = mi.variant()
     mi.set_variant("llvm_ad_rgb")
     try:
-        hair = mi.load_dict({"type": "hair", "longitudinal_roughness": m["beta"], "azimuthal_roughness": m["beta"],
-                             "scale_tilt": m["alpha_deg"], "int_ior": m["eta"], "ext_ior": 1.0,
-                             "sigma_a": {"type": "rgb", "value": list(m["sigma_a"])}})
+        hair = mi.load_dict(hair_peer(m, m["sigma_a"]))
         ctx = mi.BSDFContext()
         results = {}
         for name in ("nonsep", "fiberlab2026", "deon2011", "chiang2016", "huang2022"):
@@ -437,35 +442,31 @@ def bench_render(rays: int, out, repeats: int = 1) -> dict:
                 f"segments), {cfg['res'][0]}x{cfg['res'][1]}, {cfg['spp']} spp, {cfg['light']}, max_depth "
                 f"{scenes.DEFAULT_MAX_DEPTH}, {scenes.VARIANT}; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     results, t_hair = {}, None
-    for model, label in (("chiang", "hair (Mitsuba)"), ("deon2011", "fiberlab_deon2011"), ("nonsep", "fiberlab_nonsep"),
-                         ("fiberlab2026", "fiberlab_fiberlab2026")):
-        if not scenes.model_available(model):
-            _print(out, f"render  {label}: skipped (the fiberlab Mitsuba plugins are not available)")
-            continue
+    for model, label in (("chiang2016", "hair (Mitsuba)"), ("deon2011", "fiberlab_deon2011"),
+                         ("nonsep", "fiberlab_nonsep"), ("fiberlab2026", "fiberlab_fiberlab2026")):
         t0 = time.perf_counter()
         scene = scenes.load_scene(cfg["scene"], model, cfg["light"], res=cfg["res"], hair=geometry)
         scenes.render(scene, 1, seed=1)
         warm = time.perf_counter() - t0
         t = _best_of(lambda: scenes.render(scene, cfg["spp"], seed=2), repeats)
-        if model == "chiang":
+        if model == "chiang2016":
             t_hair = t
         samples = cfg["res"][0] * cfg["res"][1] * cfg["spp"]
         results[model] = {"seconds": t, "warmup_seconds": warm, "samples_per_s": samples / t}
         _print(out, f"render  {label}: {t:.2f} s ({samples / t / 1e6:.3f} M camera samples/s; load + 1-spp "
                     f"warm-up {warm:.1f} s)   ratio {t / t_hair:.2f}")
-    if scenes.model_available("huang2022"):
-        # huang2022 loops over its quadrature nodes in every call: timed on a small render, against
-        # hair rendered at the same size and spp
-        small = HUANG_RENDER
-        times = {}
-        for model in ("chiang", "huang2022"):
-            scene = scenes.load_scene(cfg["scene"], model, cfg["light"], res=small["res"], hair=geometry)
-            scenes.render(scene, 1, seed=1)
-            times[model] = _best_of(lambda: scenes.render(scene, small["spp"], seed=2), repeats)
-        results["huang2022"] = {"seconds": times["huang2022"], "hair_seconds": times["chiang"], **small}
-        _print(out, f"render  fiberlab_huang2022 ({small['res'][0]}x{small['res'][1]}, {small['spp']} spp): "
-                    f"{times['huang2022']:.2f} s   hair (same size and spp): {times['chiang']:.3f} s   "
-                    f"ratio {times['huang2022'] / times['chiang']:.1f}")
+    # huang2022 loops over its quadrature nodes in every call: timed on a small render, against
+    # hair rendered at the same size and spp
+    small = HUANG_RENDER
+    times = {}
+    for model in ("chiang2016", "huang2022"):
+        scene = scenes.load_scene(cfg["scene"], model, cfg["light"], res=small["res"], hair=geometry)
+        scenes.render(scene, 1, seed=1)
+        times[model] = _best_of(lambda: scenes.render(scene, small["spp"], seed=2), repeats)
+    results["huang2022"] = {"seconds": times["huang2022"], "hair_seconds": times["chiang2016"], **small}
+    _print(out, f"render  fiberlab_huang2022 ({small['res'][0]}x{small['res'][1]}, {small['spp']} spp): "
+                f"{times['huang2022']:.2f} s   hair (same size and spp): {times['chiang2016']:.3f} s   "
+                f"ratio {times['huang2022'] / times['chiang2016']:.1f}")
     return results
 
 
@@ -519,14 +520,14 @@ def bench_grid(rays: int, out, repeats: int = 1) -> dict:
     sample and left out."""
     import drjit as dr
 
-    from ..analysis.metrics import MODELS, model_metrics, supersample_for
+    from ..analysis.metrics import model_metrics, scored_models, supersample_for
     from ..backend import retain_freed_memory
     from ..fiber import Fiber, deg
     from ..models import get
     from ..simulator import simulate
     from ..suite.runner import cpu_count
 
-    point_models = [m for m in MODELS if m not in GRID_POINTS_SKIP]
+    point_models = [m for m in scored_models() if m not in GRID_POINTS_SKIP]
     retain_freed_memory()                                     # as the suite's workers do
     workers = cpu_count()
     threads = dr.thread_count()

@@ -55,14 +55,11 @@ def _compare_models(sim, out: Path, tag: str) -> list:
 
 def _render_hair(out: Path) -> list:
     """A small path-traced ball of hair (128 x 128, 64 spp, sky + area light) with Mitsuba's hair
-    (Chiang) and, when fiberlab's plugins exist, with the non-separable model."""
+    (chiang2016) and with the non-separable model's plugin."""
     from fiberlab.render import scenes
 
     written = []
-    for model in ("chiang", "nonsep"):
-        if not scenes.model_available(model):
-            console.print(f"render {model}: skipped (the fiberlab Mitsuba plugins are not available)")
-            continue
+    for model in ("chiang2016", "nonsep"):
         t0 = time.time()
         path, _ = scenes.render_file(out / f"hair_ball_{model}.png", "ball", model, "env+area", spp=64, seed=0,
                                      res=(128, 128), strands=3000)
