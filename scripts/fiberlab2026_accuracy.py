@@ -106,13 +106,13 @@ def run_task(task, rays: int, cache: Path, tag: str) -> dict:
 def table_energies(task, cache: Path) -> np.ndarray:
     """fiberlab2026's exact lobe integrals at this trace, E_p(theta_i) from its energy table (R: the
     derived lobe's integral, FiberLab2026.reflection_energy), as (mu_a, lobe), cached: the image's sums differ from them by the image quadrature only."""
-    from fiberlab.models.fiberlab2026 import simulated_energies
+    from fiberlab.models import table_store
 
     f = cache / f"energies_{task.key}.npz"
     if f.exists():
         return np.load(f)["E"]
     fiber = fl.Fiber(eta=task.eta, beta=task.beta, alpha=task.alpha, mu_a=list(PAPER_VALUES["mu_a"]))
-    E = simulated_energies(fiber).at(task.theta_i)[:, :, 0].T          # (mu_a, lobe)
+    E = table_store.table("fiberlab2026 table", fiber).at(task.theta_i)[:, :, 0].T          # (mu_a, lobe)
     E[:, 0] = fl.models.get("fiberlab2026", fiber).reflection_energy(task.theta_i)    # R: derived, not tabulated
     np.savez(f, E=E)
     return E

@@ -5,7 +5,7 @@
 
 For every material (η 1.55; β 0.0025 / 0.02 / 0.3; α 0 / ±4°; Beckmann and GGX; μa 0, 0.12, 0.5):
 
-* **build**: wall and CPU seconds of ``SimulatedEnergies(fiber, rays=N).complete()`` (every node in
+* **build**: wall and CPU seconds of ``build_table(fiber, rays=N)`` (every node in
   one wavefront), after a warm-up that compiles both distributions' kernels (the compilation is a
   once-per-process cost, printed separately);
 * **accuracy**: the table's exact lobe energies E_p(θi) at the paper grid's θi (between the nodes)
@@ -29,7 +29,7 @@ import numpy as np
 
 import fiberlab as fl
 from fiberlab.grid import LOBES
-from fiberlab.models.fiberlab2026 import SimulatedEnergies
+from fiberlab.tables.fiberlab2026 import build_table
 from fiberlab.simulator import simulate_incidences
 from fiberlab.suite.grid import PAPER_VALUES
 
@@ -56,7 +56,7 @@ def main():
     thetas = list(PAPER_VALUES["theta_i"])
     t0, c0 = time.perf_counter(), cpu_seconds()
     for mf in ("beckmann", "ggx"):
-        SimulatedEnergies(fl.Fiber(eta=1.55, beta=0.1, alpha=0.03, microfacets=mf), rays=1000).ensure([0, 1])
+        build_table(fl.Fiber(eta=1.55, beta=0.1, alpha=0.03, microfacets=mf), rays=1000, nodes=[0, 1])
     print(f"kernel compilation (both distributions, once per process): {time.perf_counter() - t0:.2f} s wall, "
           f"{cpu_seconds() - c0:.2f} s CPU")
     summary = {n: dict(ok=0, cases=0, worst=0.0, z=0.0, wall=[], cpu=[], se=0.0, moments=[], moments_f=[])
@@ -70,7 +70,7 @@ def main():
         cells = []
         for n in counts:
             t0, c0 = time.perf_counter(), cpu_seconds()
-            tab = SimulatedEnergies(fib, rays=n).complete()
+            tab = build_table(fib, rays=n)
             wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
             tables[n] = tab
             s = summary[n]

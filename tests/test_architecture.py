@@ -1,9 +1,9 @@
 """The package's import graph is a DAG with the layers a newcomer can draw:
 
-    params/maths (errors, fiber, frame, optics, microfacets, grid, special, backend, version, jit_inputs)
-        <- lobes <- models (+ sampling) <- {suite, analysis, render}
-    simulator <- params/maths only (models may read it: fiberlab2026 tabulates its lobe energies
-    from the simulator);  suite -> analysis, never the reverse;
+    params/maths (errors, fiber, frame, optics, microfacets, grid, special, backend, version, jit_inputs,
+    cache) <- lobes <- models (+ sampling) <- tables <- {suite, analysis, render}
+    simulator <- params/maths only; models never import it: a model reads its table, and tables/
+    (which may simulate) builds it;  suite -> analysis, never the reverse;
     Mitsuba only in render/, tools/ and fiberlab/mitsuba.py;  the CLI and fiberlab.mitsuba (entry
     points) imported by nobody.
 
@@ -28,7 +28,8 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 ROOT = "fiberlab"
 
 #: the leaf layer: parameters and maths, importing nothing of fiberlab but each other
-MATHS = {"errors", "fiber", "frame", "optics", "microfacets", "grid", "special", "backend", "version", "jit_inputs"}
+MATHS = {"errors", "fiber", "frame", "optics", "microfacets", "grid", "special", "backend", "version", "jit_inputs",
+         "cache"}
 #: what each part may import from fiberlab (besides itself); parts not listed are unrestricted
 #: except for the rules of :func:`forbidden_edges`
 ALLOWED = {
@@ -40,7 +41,8 @@ ALLOWED = {
     "simulator": MATHS,
     "lobes": MATHS,
     "sampling": MATHS | {"lobes"},
-    "models": MATHS | {"lobes", "sampling", "simulator"},
+    "models": MATHS | {"lobes", "sampling", "io"},
+    "tables": MATHS | {"lobes", "models", "simulator"},
 }
 #: places that may import Mitsuba
 MITSUBA_PLACES = {"render", "tools", "mitsuba"}
@@ -378,6 +380,8 @@ def test_checkers_report_forbidden_edges_and_private_names():
         "fiberlab.tools.demo": [("fiberlab.cli", "progress_bar")],
         "fiberlab.models.chiang2016": [("mitsuba", None)],
         "fiberlab.models.nonseparable": [("fiberlab.lobes.nusselt", "_phi_tt_gamma")],
+        "fiberlab.models.fiberlab2026.model": [("fiberlab.simulator", "simulate_incidences")],
+        "fiberlab.tables.fiberlab2026": [("fiberlab.simulator", "simulate_incidences")],  # allowed
         "fiberlab.lobes.nusselt": [("fiberlab.lobes.azimuthal", "_fresnel_at")],   # same package: allowed
         "fiberlab.suite.runner": [("fiberlab.analysis.measures", "MEASURES")],     # allowed
         "fiberlab.render.plugins": [("mitsuba", None)],                            # allowed
@@ -391,9 +395,10 @@ def test_checkers_report_forbidden_edges_and_private_names():
                      "fiberlab.sampling.fixed_point:1 -> fiberlab.models.deon2011",
                      "fiberlab.analysis.report:1 -> fiberlab.suite.store",
                      "fiberlab.tools.demo:1 -> fiberlab.cli",
-                     "fiberlab.models.chiang2016:1 -> mitsuba"):
+                     "fiberlab.models.chiang2016:1 -> mitsuba",
+                     "fiberlab.models.fiberlab2026.model:1 -> fiberlab.simulator"):
         assert any(b.startswith(expected) for b in bad), (expected, bad)
-    assert len(bad) == 6, bad
+    assert len(bad) == 7, bad
     assert private_imports(g) == ["fiberlab.models.nonseparable:1 imports _phi_tt_gamma from fiberlab.lobes.nusselt"]
 
 

@@ -172,6 +172,12 @@ CASES = {
     # model
     "model unknown name": ["model", "nosuchmodel", "-o", "new.zarr"],
     "models unknown name": ["models", "nosuchmodel"],
+    "table of another model": ["table", "nonsep", "-o", "new.nc"],
+    "table eta 1": ["table", "--eta", "1", "-o", "new.nc"],
+    "table beta 0": ["table", "--beta", "0", "-o", "new.nc"],
+    "table mu_a negative": ["table", "--mu-a", "-1", "-o", "new.nc"],
+    "table bad suffix": ["table", "-o", "new.txt"],
+    "table no output": ["table"],
     "model microfacets unknown": MODEL + ["--microfacets", "blinn", "-o", "new.zarr"],
     "model no name": ["model", "-o", "new.zarr"],
     "model nonsep eta 1": MODEL + ["--eta", "1.0", "-o", "new.zarr"],

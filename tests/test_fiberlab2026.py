@@ -138,15 +138,16 @@ def test_nonsep_misses_those_energies_the_control():
 
 
 def test_table_nodes_are_their_own_simulations_whenever_they_are_built():
-    """The lazy table (an image's two nodes) and the complete one (every node in one wavefront) hold
-    the same numbers, bit for bit, and node k is fl.simulate at theta[k] with seed ENERGY_SEED + k
-    (small path counts: the claim is exactness, not accuracy)."""
+    """A table of two nodes and the complete one (every node in one wavefront) hold the same numbers,
+    bit for bit, and node k is fl.simulate at theta[k] with seed ENERGY_SEED + k (small path counts:
+    the claim is exactness, not accuracy)."""
     from fiberlab.models import fiberlab2026 as mod
+    from fiberlab.tables.fiberlab2026 import build_table
 
     fib = _fiber(0.05, -2.0, (0.0, 0.3))
-    lazy = mod.SimulatedEnergies(fib, rays=3000)
-    lazy.at(0.6)
-    full = mod.SimulatedEnergies(fib, rays=3000).complete()
+    j = int(np.searchsorted(mod.energy_nodes(fib.alpha), 0.6))
+    lazy = build_table(fib, rays=3000, nodes=[j - 1, j])
+    full = build_table(fib, rays=3000)
     done = ~np.isnan(lazy.loss[0])
     assert done.sum() == 2 and not np.isnan(full.loss).any()
     for name in ("energy", "stderr", "profile_mean", "profile_std", "shape_power", "shape_mean", "shape_std"):
@@ -173,10 +174,12 @@ def test_the_energy_table_is_a_fixed_function_of_the_material():
     numbers at every node (per-node seeds), and eval bit-identical."""
     from fiberlab.models import fiberlab2026 as mod
 
+    from fiberlab.tables.fiberlab2026 import build_table
+
     fib = _fiber(0.08, -2.0, (0.1,))
-    a = mod.SimulatedEnergies(fib)
-    a.at(0.6)
-    b = mod.SimulatedEnergies(fib).complete()
+    j = int(np.searchsorted(mod.energy_nodes(fib.alpha), 0.6))
+    a = build_table(fib, nodes=[j - 1, j])
+    b = build_table(fib)
     done = ~np.isnan(a.loss[0])
     assert done.sum() == 2
     assert np.array_equal(a.energy[:, :, done], b.energy[:, :, done])

@@ -17,7 +17,6 @@ import pytest
 
 import fiberlab as fl
 from fiberlab.jit_inputs import aligned, owned
-from fiberlab.models.fiberlab2026 import simulated_energies
 
 N = 1000
 
@@ -88,11 +87,6 @@ CASES += [(name, call, "float64", "ggx") for name in ("nonsep", "chiang2016") fo
 @pytest.mark.parametrize("name,call,dtype,microfacets", CASES)
 def test_repeated_calls_with_fresh_inputs_compile_nothing_new(name, call, dtype, microfacets):
     model = fl.models.get(name, fl.Fiber(**MATERIAL, microfacets=microfacets), dtype=dtype)
-    if name == "fiberlab2026":
-        # its energy table is simulated node by node as incidences first need them (a per-material
-        # cache shared by the process): complete it, so that whether a call simulates a node does
-        # not depend on which earlier test of this process used the material
-        simulated_energies(model.fiber).complete()
     assert new_kernels(kernel_hashes(model, CALLS[call])) == [set(), set()]
 
 

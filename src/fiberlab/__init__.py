@@ -12,7 +12,10 @@ Layout (each layer imports only the layers before it; tests/test_architecture.py
 * ``lobes`` -- every lobe formula once: longitudinal M, azimuthal A/Phi/N, Nusselt maps, the
   trimmed logistic, h-quadrature batching, tables;
 * ``sampling`` -- the fixed-point sampler the d'Eon models call;
-* ``models`` -- one module per model (eval, sample, pdf side by side) behind ``models.base.FiberModel``;
+* ``models`` -- one module per model (eval, sample, pdf side by side) behind ``models.base.FiberModel``,
+  composed of lobe parts; the registry; the tables a model reads (``models.table_store``);
+* ``tables`` -- building those tables with the simulator (a layer above the models, connected to
+  ``models.table_store`` here);
 * ``analysis`` (comparisons, metrics), ``suite`` (the validation grid and its report; reads
   analysis), ``render`` (hair geometry, Mitsuba plugins and scenes), ``mitsuba`` (plugin registration);
 * ``tools`` (the Mitsuba-traced peer, ``fiberlab bench``, the demo) and ``cli``, which nothing imports.
@@ -33,6 +36,24 @@ def __getattr__(name: str):
 
         return importlib.import_module(".models", __name__)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _build_fiberlab2026_table(fiber, backend):
+    from .tables.fiberlab2026 import build_table
+
+    return build_table(fiber, backend=backend)
+
+
+def _connect_tables() -> None:
+    # the models read tables; building one simulates: the table store (models layer) gets its
+    # builders from here, so that no module of the models imports the simulator
+    from .models import table_store
+    from .models.fiberlab2026.table import TABLE_KIND, TABLE_VERSION, FiberLab2026Table
+
+    table_store.register(TABLE_KIND, _build_fiberlab2026_table, FiberLab2026Table.from_dataset, TABLE_VERSION)
+
+
+_connect_tables()
 
 
 def simulate(*args, **kwargs):

@@ -566,6 +566,37 @@ def render(
     console.print(f"wrote {path}")
 
 
+@app.command()
+def table(
+    name: str = typer.Argument("fiberlab2026", help="the model whose table to build (fiberlab2026)"),
+    eta: float = typer.Option(1.55, help="relative index of refraction (fiber / medium), > 1"),
+    beta: float = typer.Option(0.3, help="microfacet roughness (Beckmann: RMS slope), > 0"),
+    alpha_deg: float = typer.Option(2.0, "--alpha-deg", help="scale tilt in degrees, |alpha| < 45"),
+    mu_a: str = typer.Option("0.5447,0.9061,1.781", "--mu-a", help="absorption per unit fiber radius, comma-separated "
+                             "(default: the bench material's RGB)"),
+    microfacets: str = typer.Option("beckmann", "--microfacets", help=MICROFACETS_HELP),
+    output: Path = typer.Option(..., "-o", "--output", help="the table file: .nc (netCDF) or .zarr"),
+    overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
+):
+    """Measure a model's table with the simulator and write it (a model or plugin given the file starts
+    without simulating)."""
+    if name != "fiberlab2026":
+        raise FiberlabError(f"only fiberlab2026 has a table to build, got {name!r}")
+    fib = fiber_from(eta, beta, alpha_deg, mu_a, microfacets)
+    if not (fib.eta > 1.0 and fib.beta > 0.0):
+        raise FiberlabError(f"fiberlab2026 needs eta > 1 and beta > 0 (got eta = {fib.eta:g}, beta = {fib.beta:g})")
+    check_output(output, STORE_SUFFIXES, overwrite=overwrite, what="--output")
+    from .io import save
+    from .tables.fiberlab2026 import build_table
+
+    with progress_bar("table fiberlab2026", unit="tables") as bar:
+        task = bar.add_task("table", total=1)
+        tab = build_table(fib)
+        bar.update(task, completed=1)
+    save(tab.to_dataset(), output, overwrite=overwrite)
+    console.print(f"wrote {output} ({tab.theta.size} nodes, {tab.seconds:.1f} s of simulation)")
+
+
 def _render_options(sc, model: str, pairs, all_columns: bool = False) -> dict:
     """The ``--option`` pairs a rendered model takes: its plugin options (chiang2016: Mitsuba hair's
     beta_m, beta_n). With ``all_columns`` (--compare) a pair the model does not have is skipped."""

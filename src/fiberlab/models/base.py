@@ -144,7 +144,7 @@ class FiberModel:
         in sin theta), which is what the simulator's histogram estimates; set supersample=1 for
         the value at the bin centre.
         """
-        theta_i, g, th, ph = self._image_grid(theta_i, resolution, supersample)
+        theta_i, g, th, ph = self.image_grid(theta_i, resolution, supersample)
         TH, PH = sub_sample_points(self.Float, th, ph)
         vals = self.lobes(dr.opaque(self.Float, theta_i, dr.width(TH)), TH, PH)
         return self.image_from_values(vals, g, th.shape[1], theta_i)
@@ -161,7 +161,7 @@ class FiberModel:
             dr.eval(means)
             for c in range(n_mu):
                 S[li, c] = np.asarray(means[c], dtype=np.float64).reshape(g.n_theta, g.n_phi)
-        return self._image_dataset(S, g, theta_i)
+        return self.image_dataset(S, g, theta_i)
 
     def image_bins(self, theta_i: float, resolution: Sequence[int] = (400, 100), supersample: int = 3) -> "xr.Dataset":
         """The bin averages of S on the simulator's grid, as :meth:`image` returns them (same
@@ -171,7 +171,7 @@ class FiberModel:
         suite's metrics call this."""
         return self.image(theta_i, resolution=resolution, supersample=supersample)
 
-    def _image_grid(self, theta_i, resolution, supersample):
+    def image_grid(self, theta_i, resolution, supersample):
         """(theta_i, grid, theta sub-samples (n_theta, k), phi sub-samples (n_phi, k)) of :meth:`image`:
         k points per bin and axis, uniform in phi and in sin theta (equal solid angle)."""
         theta_i = check_theta("theta_i", theta_i)
@@ -186,7 +186,7 @@ class FiberModel:
         st = te[:-1, None] + np.diff(te)[:, None] * sub[None, :]
         return theta_i, g, np.arcsin(np.clip(st, -1, 1)), ph
 
-    def _image_dataset(self, S: np.ndarray, g: LatLong, theta_i: float) -> "xr.Dataset":
+    def image_dataset(self, S: np.ndarray, g: LatLong, theta_i: float) -> "xr.Dataset":
         """The Dataset of :meth:`image` from bin averages S (lobe, mu_a, theta_o, phi)."""
         import xarray as xr     # on first use: building or checking a model needs none of it
 

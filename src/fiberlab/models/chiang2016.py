@@ -409,7 +409,7 @@ class Chiang2016(FiberModel):
         average of a product of a theta factor and a phi factor is the product of their 1-D bin
         averages. Same numbers as the 2-D path (to float rounding) at ~n_theta times fewer
         h-integrals; the speed that makes chiang2016 affordable over the suite's whole grid."""
-        theta_i, g, th, ph = self._image_grid(theta_i, resolution, supersample)
+        theta_i, g, th, ph = self.image_grid(theta_i, resolution, supersample)
         k = th.shape[1]
         F = self.Float
         acc, rest = self._azimuthal_uniform(theta_i, aligned(F, self._cast(ph.ravel())))
@@ -424,7 +424,7 @@ class Chiang2016(FiberModel):
                 S[LOBES.index(name), c] = M[p][:, None] * row(acc[p][c])[None, :]
         for c in range(n_mu):
             S[LOBES.index("rest"), c] = (M[3] * (float(rest[c][0]) / (2.0 * math.pi)))[:, None]
-        return self._image_dataset(S, g, theta_i)
+        return self.image_dataset(S, g, theta_i)
 
     # -- sampling (module docstring "Sampling") -------------------------------------------------------
     sample_dimensions = 4

@@ -424,7 +424,7 @@ class Huang2022(FiberModel):
         model's own, so this is the same model; the error is the facet set's (docs/huang2022.md
         §6.1: below a 1e7-ray simulation's noise). The cost does not grow with the image's
         sub-sampling (``supersample`` is not used)."""
-        theta_i, g, _, _ = self._image_grid(theta_i, resolution, 1)
+        theta_i, g, _, _ = self.image_grid(theta_i, resolution, 1)
         F, UInt32 = self.Float, self.mod.UInt32
         n_nodes = self.n_nodes
         facets = min(IMAGE_FACETS_PER_ORDER * max(1.0, self.fiber.beta / IMAGE_FACETS_BETA), IMAGE_FACETS_MAX)
@@ -476,7 +476,7 @@ class Huang2022(FiberModel):
             else:
                 hist = np.broadcast_to(np.ones(n_nodes) @ H, (n_mu, n_bins))
             S[li] += hist.reshape(n_mu, g.n_theta, g.n_phi) * inv_omega
-        return self._image_dataset(S, g, theta_i)
+        return self.image_dataset(S, g, theta_i)
 
     def _scatter_last(self, path: _Path, u1, u2):
         """(w_o, weight): the path's photon scattered at its last interface through the facet drawn

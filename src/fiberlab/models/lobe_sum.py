@@ -277,10 +277,10 @@ class ProductModel(ComposedModel):
         material and theta_i. Same Dataset as :meth:`image`."""
         from .binned import binned_lobes
 
-        theta_i, g, _, _ = self._image_grid(theta_i, resolution, 1)
+        theta_i, g, _, _ = self.image_grid(theta_i, resolution, 1)
         constant = all(not self.lobe_table[p].geometry.depends_on for p in (0, 1, 2))
         S = binned_lobes(self, theta_i, g, max(1, int(supersample)), constant_geometry=constant)
-        return self._image_dataset(S, g, theta_i)
+        return self.image_dataset(S, g, theta_i)
 
     def _table_lobes(self, theta_i, theta_o, phi, which, ms=None) -> dict[str, list]:
         """The lobes in ``which``, every N_p read from :attr:`table` (no dr.eval: one kernel), except

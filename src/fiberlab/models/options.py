@@ -42,9 +42,12 @@ class Option:
     optional: bool = False             # None allowed (its meaning in ``doc``)
     applies: str = "model"
     plugin: bool = True
+    also: tuple = ()                   # other types taken as they are (a table object beside its file name)
 
     def check(self, value):
         """``value`` checked and converted (FiberlabError, one line, if it is not allowed)."""
+        if self.also and isinstance(value, self.also):
+            return value
         if value is None:
             if self.optional:
                 return None

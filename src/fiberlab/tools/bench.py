@@ -613,7 +613,7 @@ TABLE_MATERIALS = (dict(beta=0.3, alpha_deg=2.0, mu_a=(0.5447, 0.9061, 1.781)),
 
 
 def bench_table(rays: int, out, repeats: int = 3) -> dict:
-    """fiberlab2026's complete energy table (SimulatedEnergies: every node's energy simulation and
+    """fiberlab2026's complete energy table (fiberlab.tables.fiberlab2026.build_table: every node's energy simulation and
     shape tally, each in one wavefront of simulate_incidences) vs the same simulations one
     fl.simulate call per node and tally, timed in the same run.
 
@@ -624,8 +624,9 @@ def bench_table(rays: int, out, repeats: int = 3) -> dict:
     import numpy as np
 
     from ..fiber import Fiber, deg
-    from ..models.fiberlab2026 import PROFILE_BINS, RAYS_PER_NODE, SHAPE_PHI, SHAPE_THETA, SimulatedEnergies
+    from ..models.fiberlab2026 import PROFILE_BINS, RAYS_PER_NODE, SHAPE_PHI, SHAPE_THETA
     from ..simulator import simulate
+    from ..tables.fiberlab2026 import build_table, shape_fiber
 
     def cpu() -> float:
         r = resource.getrusage(resource.RUSAGE_SELF)
@@ -635,13 +636,13 @@ def bench_table(rays: int, out, repeats: int = 3) -> dict:
     for m in TABLE_MATERIALS:
         fib = Fiber(eta=1.55, beta=m["beta"], alpha=deg(m["alpha_deg"]), mu_a=m["mu_a"])
         t0 = time.perf_counter()
-        SimulatedEnergies(fib, rays=1000).complete()                   # compile (once per process)
-        SimulatedEnergies(fib, rays=1000).complete()
+        build_table(fib, rays=1000)                   # compile (once per process)
+        build_table(fib, rays=1000)
         t_compile = time.perf_counter() - t0
         t_wave = c_wave = float("inf")
         for _ in range(repeats):
             t0, c0 = time.perf_counter(), cpu()
-            table = SimulatedEnergies(fib).complete()
+            table = build_table(fib)
             t, c = time.perf_counter() - t0, cpu() - c0
             if t < t_wave:
                 t_wave, c_wave = t, c
@@ -649,7 +650,7 @@ def bench_table(rays: int, out, repeats: int = 3) -> dict:
         simulate(fib, 0.3, rays=1000, seed=0, resolution=(2, PROFILE_BINS))       # compile
         t0, c0 = time.perf_counter(), cpu()
         same = True
-        shape_fib = table.shape_fiber()
+        shape_fib = shape_fiber(table)
         for k in range(nodes):
             ds = simulate(fib, float(table.theta[k]), rays=RAYS_PER_NODE, seed=table.seed + k,
                           resolution=(2, PROFILE_BINS))
