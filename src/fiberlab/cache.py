@@ -1,7 +1,7 @@
 """The process-wide caches: what is built once per material and reused by the next model that needs
 it (azimuthal tables, the sampler's tables, fiberlab2026's tables, the plugins' models, ...).
 
-One mechanism. A :class:`Cache` keeps its ``size`` most recently used values by key; a key is made
+One mechanism. A :class:`Cache` (or a function wrapped by :func:`cached`) keeps its ``size`` most recently used values by key; a key is made
 of frozen values — the frozen :class:`~fiberlab.Fiber` and the options that change what is built,
 never floats split out of it by hand. :class:`DeviceCopies` keeps one table's arrays per Dr.Jit
 type (a table built in NumPy is uploaded once per precision and backend). Both are thread-safe; a
@@ -16,7 +16,7 @@ from __future__ import annotations
 import threading
 from typing import Callable, Hashable
 
-__all__ = ["Cache", "DeviceCopies", "caches", "clear"]
+__all__ = ["Cache", "DeviceCopies", "cached", "caches", "clear"]
 
 _ALL: dict[str, "Cache"] = {}
 _ALL_LOCK = threading.Lock()
@@ -72,6 +72,20 @@ class DeviceCopies:
         value = build()
         with self._lock:
             return self._arrays.setdefault(key, value)
+
+
+def cached(name: str, size: int):
+    """A function's results in a :class:`Cache` named ``name``, keyed on its (hashable, positional)
+    arguments: for the builders whose arguments are exactly what they depend on."""
+    def wrap(fn):
+        store = Cache(name, size)
+
+        def call(*args):
+            return store.get(args, lambda: fn(*args))
+        call.__name__, call.__qualname__, call.__doc__ = fn.__name__, fn.__qualname__, fn.__doc__
+        call.__wrapped__, call.cache = fn, store
+        return call
+    return wrap
 
 
 def caches() -> dict[str, Cache]:

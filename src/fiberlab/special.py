@@ -23,12 +23,12 @@ This replaces pbrt's 10-term series, which is 2 % low at x = 12.
 """
 from __future__ import annotations
 
-import functools
 import math
 
 import drjit as dr
 import numpy as np
 
+from .cache import cached
 from .frame import wrap_pi
 
 __all__ = [
@@ -284,7 +284,7 @@ def wrapped_gaussian(phi, v):
 
 # --- Gauss-Legendre quadrature -------------------------------------------------------------------
 
-@functools.lru_cache(maxsize=None)
+@cached("Gauss-Legendre rules", 256)
 def _gauss_legendre(n: int):
     x, w = np.polynomial.legendre.leggauss(n)
     x.setflags(write=False)

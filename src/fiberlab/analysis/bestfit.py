@@ -28,13 +28,13 @@ coarse-to-fine grid search over (cone, ln sigma), all lobes and absorption value
 """
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
 import drjit as dr
 import numpy as np
 
+from ..cache import cached
 from .. import backend as _backend
 from ..grid import LOBES, LatLong
 from ..lobes.longitudinal import lobe_terms, longitudinal_from_terms
@@ -105,7 +105,7 @@ def _coarse_candidates():
     return cc, ls, C, L
 
 
-@functools.lru_cache(maxsize=8)
+@cached("best-fit coarse rows", 8)
 def _coarse_rows(n_phi: int, n_theta: int, backend: str) -> np.ndarray:
     """:func:`longitudinal_rows` of every coarse candidate on the grid: the same for every
     simulation on it, so computed once (read-only)."""

@@ -70,7 +70,6 @@ teeth move with theta_d, hence K_COS_TT), it does not fix it: raise n_nodes for 
 from __future__ import annotations
 
 import math
-import threading
 import time
 from typing import Sequence
 
@@ -84,7 +83,8 @@ from ..frame import wrap_pi
 from ..jit_inputs import aligned
 from ..special import TINY_DENOMINATOR, TINY_FLOAT64
 from .azimuthal import azimuthal_scattering_grid, azimuthal_scattering_sum, residual_energy
-from .tables import TableCache
+from ..cache import Cache, DeviceCopies
+from .tables import cell
 
 __all__ = ["AzimuthalTable", "ChannelBands", "get_table", "grid_size", "table_errors", "K_PHI", "K_COS", "P_SAT",
            "MAX_CELLS"]
@@ -145,20 +145,14 @@ def _catmull_rom(t):
 
 def _phi_cell(x, n_phi: int):
     """(node j as UInt32, fraction in [j, j + 1]) of x = |phi| on the n_phi nodes over [0, pi]."""
-    UInt = dr.uint32_array_t(type(x))
-    u = x * ((n_phi - 1) / math.pi)
-    j = dr.clip(dr.floor(u), 0.0, n_phi - 2.0)
-    return UInt(j), u - j
+    return cell(x * ((n_phi - 1) / math.pi), n_phi)
 
 
 def _row_cell(s, n_cos: int, cubic: bool):
     """(first stored row read as UInt32, the rows' weights) at row coordinate s. Stored row = row + 1
     (ghost row 0): cubic reads rows k-1 .. k+2 = stored k .. k+3, linear rows k, k+1 = stored k+1, k+2."""
-    UInt = dr.uint32_array_t(type(s))
-    t = s * (n_cos - 1.0)
-    k = dr.clip(dr.floor(t), 0.0, n_cos - 2.0)
-    f = t - k
-    return (UInt(k), _catmull_rom(f)) if cubic else (UInt(k) + 1, (1.0 - f, f))
+    k, f = cell(s * (n_cos - 1.0), n_cos)
+    return (k, _catmull_rom(f)) if cubic else (k + 1, (1.0 - f, f))
 
 
 def _interpolate(data, idx, fu, w, row: int, step: int):
@@ -238,8 +232,7 @@ class AzimuthalTable:
             c = np.linspace(0.0, 1.0, N_TAIL)
             res = residual_energy(self.tail_order, aligned(F64, np.arccos(c)), self.eta, list(self.mu_a), self.n_nodes)
             self.tail64 = np.concatenate([np.asarray(r, dtype=np.float64) for r in res])
-        self._arrays = {}
-        self._lock = threading.Lock()
+        self._device = DeviceCopies()
         self.build_seconds = time.perf_counter() - t0
 
     # -- resolution ------------------------------------------------------------------------------
@@ -282,25 +275,23 @@ class AzimuthalTable:
         Each order's block holds the channels of one node side by side (index (row * n + j) *
         n_channels + channel), so that the channels of a lookup read neighbouring values (one cache
         line instead of one per channel); ``offsets[p]`` is where order p's block starts."""
-        key = Float
-        with self._lock:
-            if key not in self._arrays:
-                dtype = np.float32 if dr.type_v(Float) == dr.VarType.Float32 else np.float64
-                n_mu = len(self.mu_a)
-                offsets, offset = {}, 0
-                for i, p in enumerate(self.orders):
-                    offsets[p] = offset
-                    offset += self._blocks[i * n_mu].size * n_mu
-                values = np.empty(offset, dtype=dtype) if offset else np.zeros(1, dtype=dtype)
-                for i, p in enumerate(self.orders):     # the channels interleaved in place, order by order
-                    blocks = self._blocks[i * n_mu:(i + 1) * n_mu]
-                    size = blocks[0].size * n_mu
-                    interleave(blocks, out=values[offsets[p]:offsets[p] + size].reshape(-1, n_mu))
-                data = Float(values)
-                tail = None if self.tail64 is None else Float(self.tail64.astype(dtype))
-                dr.eval(data, tail)
-                self._arrays[key] = (data, tail, offsets)
-            return self._arrays[key]
+        def build():
+            dtype = np.float32 if dr.type_v(Float) == dr.VarType.Float32 else np.float64
+            n_mu = len(self.mu_a)
+            offsets, offset = {}, 0
+            for i, p in enumerate(self.orders):
+                offsets[p] = offset
+                offset += self._blocks[i * n_mu].size * n_mu
+            values = np.empty(offset, dtype=dtype) if offset else np.zeros(1, dtype=dtype)
+            for i, p in enumerate(self.orders):     # the channels interleaved in place, order by order
+                blocks = self._blocks[i * n_mu:(i + 1) * n_mu]
+                size = blocks[0].size * n_mu
+                interleave(blocks, out=values[offsets[p]:offsets[p] + size].reshape(-1, n_mu))
+            data = Float(values)
+            tail = None if self.tail64 is None else Float(self.tail64.astype(dtype))
+            dr.eval(data, tail)
+            return data, tail, offsets
+        return self._device.get(Float, build)
 
     def orders_at(self, orders: Sequence[int], phi, cos_d, channel=None) -> dict[int, list]:
         """{p: [N_p(phi, cos_d) per channel]} for tabulated orders ``orders`` (one kernel, no eval).
@@ -394,12 +385,8 @@ class AzimuthalTable:
         if self.tail64 is None:
             raise ValueError("this table has no tail")
         Float = type(cos_d)
-        UInt = dr.uint32_array_t(Float)
         _, tail, _ = self.device_arrays(Float)
-        t = dr.clip(cos_d, 0.0, 1.0) * (N_TAIL - 1.0)
-        k = dr.clip(dr.floor(t), 0.0, N_TAIL - 2.0)
-        f = t - k
-        k = UInt(k)
+        k, f = cell(dr.clip(cos_d, 0.0, 1.0) * (N_TAIL - 1.0), N_TAIL)
         out = []
         for ch in range(len(self.mu_a)):
             a = dr.gather(Float, tail, k + ch * N_TAIL)
@@ -452,8 +439,7 @@ class ChannelBands:
                 offset += block.size
         self._first, self._last, self._start = first, last, start
         self._values = np.concatenate(blocks)
-        self._arrays = {}
-        self._lock = threading.Lock()
+        self._device = DeviceCopies()
 
     @property
     def cells(self) -> int:
@@ -462,14 +448,13 @@ class ChannelBands:
 
     def device_arrays(self, Float):
         """(values, first, last, start) as Dr.Jit arrays for ``Float`` (converted once per type)."""
-        with self._lock:
-            if Float not in self._arrays:
-                UInt = dr.uint32_array_t(Float)
-                dtype = np.float32 if dr.type_v(Float) == dr.VarType.Float32 else np.float64
-                arrays = (Float(self._values.astype(dtype)), UInt(self._first), UInt(self._last), UInt(self._start))
-                dr.eval(arrays)
-                self._arrays[Float] = arrays
-            return self._arrays[Float]
+        def build():
+            UInt = dr.uint32_array_t(Float)
+            dtype = np.float32 if dr.type_v(Float) == dr.VarType.Float32 else np.float64
+            arrays = (Float(self._values.astype(dtype)), UInt(self._first), UInt(self._last), UInt(self._start))
+            dr.eval(arrays)
+            return arrays
+        return self._device.get(Float, build)
 
     def orders_at(self, orders: Sequence[int], phi, cos_d, channel) -> dict[int, list]:
         """{p: [N_p(phi, cos_d) of channel ``channel``]} (UInt32, one channel per lane), as
@@ -532,7 +517,7 @@ def table_errors(table: AzimuthalTable, orders: Sequence[int], theta_d, oversamp
 #: materials grew a process by ~0.5 GB each (0.8 -> 2.7 GB), so that sixteen kept would hold ~8 GB
 #: per worker, and every new table faulted in fresh pages (seconds of system time here).
 TABLES_KEPT = 4
-_CACHE = TableCache(TABLES_KEPT)
+_CACHE = Cache("azimuthal tables", TABLES_KEPT)
 
 
 def get_table(eta, terms, mu_a, n_nodes=70, tail_order=None, resolution=None, interpolation=None,

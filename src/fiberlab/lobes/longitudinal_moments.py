@@ -12,12 +12,12 @@ NARROW_STD the moments are (theta_cone, sqrt v) to better than 1 % and are taken
 """
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
 
 from .. import backend as _backend
+from ..cache import cached
 from ..jit_inputs import aligned
 from .longitudinal import longitudinal_scattering
 
@@ -32,7 +32,7 @@ _LOG_V = (math.log(NARROW_STD ** 2 * 0.5), math.log(4.0), 96)
 _THETA = 1024
 
 
-@functools.lru_cache(maxsize=1)
+@cached("longitudinal moment table", 1)
 def moment_table():
     """(cone, v, mean, std): flat float64 arrays over the grid of cones in [-pi/2, pi/2] and v
     log-spaced from (NARROW_STD^2 / 2) to 4, by the midpoint rule on _THETA points of theta_o."""

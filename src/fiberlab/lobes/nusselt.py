@@ -23,7 +23,6 @@ computed from that single definition.
 """
 from __future__ import annotations
 
-import functools
 import math
 import operator
 from typing import NamedTuple
@@ -32,11 +31,13 @@ import drjit as dr
 import numpy as np
 
 from .. import backend as _backend
+from ..cache import DeviceCopies, cached
 from ..errors import FiberlabError
 from ..frame import eta_perp
 from ..jit_inputs import aligned
 from ..special import TINY_DENOMINATOR
 from .azimuthal import azimuthal_shift
+from .tables import cell
 
 __all__ = [
     "rotate", "rotate_jacobian", "reflect_outside", "reflect_inside", "refract_in", "refract_out",
@@ -411,7 +412,7 @@ TT_NEWTON_STEPS = (1, 2)
 _TT_GUESS_SHAPE = (1025, 65)
 
 
-@functools.lru_cache(maxsize=16)
+@cached("TT inverse guesses", 16)
 def _tt_guess_table(eta: float, backend: str):
     """gamma_i(target, cos theta_d) of h_from_phi_tt (float64, 12-step safeguarded Newton) on a
     (_TT_GUESS_SHAPE) grid, as a numpy array; the start of :class:`TTInverse`'s short Newton solve."""
@@ -440,30 +441,24 @@ class TTInverse:
     def __init__(self, eta: float, backend: str = "llvm"):
         self.eta = float(eta)
         self.backend = backend
-        self._arrays = {}
+        self._device = DeviceCopies()
 
     def _guess(self, Float):
-        g = self._arrays.get(Float)
-        if g is None:
+        def build():
             g = Float(_tt_guess_table(self.eta, self.backend).ravel())
             dr.eval(g)
-            self._arrays[Float] = g
-        return g
+            return g
+        return self._device.get(Float, build)
 
     def h(self, phi, theta_d):
         """h(phi) of TT at theta_d (Dr.Jit arrays)."""
         Float = type(phi)
-        UInt = dr.uint32_array_t(Float)
         ep = eta_perp(self.eta, theta_d)
         target, edge = _tt_target_and_edge(phi, ep)
         n_phi, n_cos = _TT_GUESS_SHAPE
-        u = target * ((n_phi - 1) / (2.0 * math.pi))
-        j = dr.clip(dr.floor(u), 0.0, n_phi - 2.0)
-        fu = u - j
-        w = dr.clip(dr.abs(dr.cos(theta_d)), 0.0, 1.0) * (n_cos - 1.0)
-        k = dr.clip(dr.floor(w), 0.0, n_cos - 2.0)
-        fk = w - k
-        idx = UInt(k) * n_phi + UInt(j)
+        j, fu = cell(target * ((n_phi - 1) / (2.0 * math.pi)), n_phi)
+        k, fk = cell(dr.clip(dr.abs(dr.cos(theta_d)), 0.0, 1.0) * (n_cos - 1.0), n_cos)
+        idx = k * n_phi + j
         table = self._guess(Float)
         g00, g01 = dr.gather(Float, table, idx), dr.gather(Float, table, idx + 1)
         g10, g11 = dr.gather(Float, table, idx + n_phi), dr.gather(Float, table, idx + (n_phi + 1))

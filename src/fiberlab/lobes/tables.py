@@ -1,42 +1,26 @@
-"""Storage shared by the tabulated lobes: a small LRU cache of built tables, and float32 pairs
-packed into 64-bit words (two values that are always read together fetched by one gather: nonsep's
-TRT table keeps a node's cone angle and width in one word)."""
+"""Reading the tabulated lobes: the cell of a uniform table a lookup falls in (one rule for every
+table the kernels read linearly), and float32 pairs packed into 64-bit words (two values that are
+always read together fetched by one gather: nonsep's TRT table keeps a node's cone angle and width
+in one word). The tables themselves are cached by :mod:`fiberlab.cache`."""
 from __future__ import annotations
-
-import threading
-from typing import Callable, Hashable
 
 import drjit as dr
 import numpy as np
 
-__all__ = ["TableCache", "pack_float32_pairs", "unpack_float32_pair"]
+__all__ = ["cell", "uniform_cell", "pack_float32_pairs", "unpack_float32_pair"]
 
 
-class TableCache:
-    """The ``size`` most recently used tables by key, built on a miss by ``build()``.
+def cell(t, n: int):
+    """(node j as UInt32, fraction f) of a position ``t`` in node units on a table of ``n`` nodes:
+    j = clip(floor(t), 0, n - 2) and f = t - j, so that the read is (1 - f) v_j + f v_{j+1} (f
+    leaves [0, 1] only where t does: callers that clamp do so in t)."""
+    j = dr.clip(dr.floor(t), 0.0, n - 2.0)
+    return dr.uint32_array_t(type(t))(j), t - j
 
-    Tables depend on a material and a few options only, so that models of the same material
-    (nonsep and its d'Eon tail, repeated constructions, a plugin rebuilt on a parameter change)
-    share them. Thread-safe; a table is built outside the lock (two threads may build the same
-    one, the second is kept)."""
 
-    def __init__(self, size: int):
-        self.size = int(size)
-        self._tables: dict = {}
-        self._lock = threading.Lock()
-
-    def get(self, key: Hashable, build: Callable[[], object]):
-        with self._lock:
-            table = self._tables.pop(key, None)
-            if table is not None:
-                self._tables[key] = table                 # most recently used last
-                return table
-        table = build()
-        with self._lock:
-            self._tables[key] = table
-            while len(self._tables) > self.size:
-                self._tables.pop(next(iter(self._tables)))
-        return table
+def uniform_cell(x, lo: float, hi: float, n: int):
+    """:func:`cell` of ``x`` clamped to [lo, hi] on ``n`` nodes spanning it uniformly."""
+    return cell((dr.clip(x, lo, hi) - lo) * ((n - 1) / (hi - lo)), n)
 
 
 def pack_float32_pairs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

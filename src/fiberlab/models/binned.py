@@ -34,13 +34,13 @@ Carlo noise floor: docs/report.md "Image resolution and cost" and tests/test_bin
 from __future__ import annotations
 
 import math
-import threading
 
 import drjit as dr
 import numpy as np
 from scipy import sparse
 
 from ..backend import channels_last
+from ..cache import Cache
 from ..grid import LOBES, LatLong
 from ..jit_inputs import aligned
 from ..lobes.azimuthal import smooth_reflection_azimuth
@@ -197,8 +197,8 @@ class _Factors:
             self.S[name] = np.maximum(bins, 0.0)
 
 
-_CACHE: dict = {}
-_LOCK = threading.Lock()
+#: one entry: a trace's models ask for the same factors in turn
+_CACHE = Cache("binned image factors", 1)
 
 
 def azimuthal_factors(model, theta_i: float, g: LatLong, k: int) -> _Factors:
@@ -211,12 +211,7 @@ def azimuthal_factors(model, theta_i: float, g: LatLong, k: int) -> _Factors:
     variances = tuple(model.azimuthal_variance(p) for p in range(1, model.max_order + 1))
     key = (f.eta, parts, variances, f.alpha, tuple(f.mu_a), model.n_nodes, model.max_order, model.azimuthal,
            model.dtype, model.backend, float(theta_i), g.n_phi, g.n_theta, int(k))
-    with _LOCK:
-        hit = _CACHE.get(key)
-        if hit is None:
-            _CACHE.clear()
-            hit = _CACHE[key] = _Factors(model, theta_i, g, k)
-        return hit
+    return _CACHE.get(key, lambda: _Factors(model, theta_i, g, k))
 
 
 def binned_lobes(model, theta_i: float, g: LatLong, k: int, constant_geometry: bool = False) -> np.ndarray:

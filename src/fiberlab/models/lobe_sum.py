@@ -17,11 +17,11 @@ Neither is a model by itself; deon2011, nonsep and fiberlab2026 are (each a shor
 """
 from __future__ import annotations
 
-import functools
 
 import drjit as dr
 import numpy as np
 
+from ..cache import cached
 from ..errors import FiberlabError
 from ..frame import angles
 from ..grid import LOBES
@@ -60,7 +60,7 @@ ITERATIONS = Option("iterations", int, fixed_point.DEFAULT_ITERATIONS, "cap of t
                     low=1, high=fixed_point.MAX_ITERATIONS, applies="sample")
 
 
-@functools.lru_cache(maxsize=64)
+@cached("automatic max_order", 64)
 def auto_max_order(Float64, eta: float, mu_a: tuple, n_nodes: int) -> int:
     """Smallest P in AUTO_ORDER_RANGE whose remainder sum_{p>P} is <= RESIDUAL_TOLERANCE of the
     scattered power for |theta_d| <= RESIDUAL_THETA_D_MAX (all channels; bisection, the

@@ -15,18 +15,18 @@ map (float32; a cosine less). Each option changes the last bits only; the refere
 """
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field
 
 import drjit as dr
 import numpy as np
 
+from ..cache import DeviceCopies, cached
 from .. import backend as _backend
 from ..jit_inputs import aligned
 from ..lobes.longitudinal import longitudinal_scattering
 from ..lobes.nusselt import TTInverse, cone_angle, cone_angle_and_cosine, h_from_phi_r, lobe_geometry, variance_derived
-from ..lobes.tables import pack_float32_pairs, unpack_float32_pair
+from ..lobes.tables import pack_float32_pairs, uniform_cell, unpack_float32_pair
 
 __all__ = ["NusseltCone", "TRTGeometry", "trt_geometry", "V_MIN", "TRT_GEOMETRY_NODES"]
 
@@ -56,28 +56,26 @@ class TRTGeometry:
         cone = np.asarray(cone + 0.0 * ti, dtype=np.float64)
         std = np.sqrt(np.maximum(np.asarray(v + 0.0 * ti, dtype=np.float64), V_MIN))
         self.words = pack_float32_pairs(cone, std)
-        self._arrays = {}
+        self._device = DeviceCopies()
 
     def lookup(self, theta_i):
         """(theta_cone, v) at theta_i."""
         Float = type(theta_i)
-        UInt = dr.uint32_array_t(Float)
         Store = dr.uint64_array_t(Float)
-        data = self._arrays.get(Store)
-        if data is None:
-            data = self._arrays[Store] = Store(self.words)
+
+        def build():
+            data = Store(self.words)
             dr.eval(data)
-        n = TRT_GEOMETRY_NODES
-        u = (dr.clip(theta_i, -0.5 * math.pi, 0.5 * math.pi) + 0.5 * math.pi) * ((n - 1) / math.pi)
-        i = dr.clip(dr.floor(u), 0.0, n - 2.0)
-        f = u - i
-        c0, s0 = unpack_float32_pair(Float, dr.gather(Store, data, UInt(i)))
-        c1, s1 = unpack_float32_pair(Float, dr.gather(Store, data, UInt(i) + 1))
+            return data
+        data = self._device.get(Store, build)
+        i, f = uniform_cell(theta_i, -0.5 * math.pi, 0.5 * math.pi, TRT_GEOMETRY_NODES)
+        c0, s0 = unpack_float32_pair(Float, dr.gather(Store, data, i))
+        c1, s1 = unpack_float32_pair(Float, dr.gather(Store, data, i + 1))
         std = dr.lerp(s0, s1, f)
         return dr.lerp(c0, c1, f), dr.maximum(std * std, V_MIN)
 
 
-@functools.lru_cache(maxsize=32)
+@cached("TRT geometry tables", 32)
 def trt_geometry(eta: float, alpha: float, beta: float) -> TRTGeometry:
     """The :class:`TRTGeometry` of a material (built once, shared)."""
     return TRTGeometry(eta, alpha, beta)

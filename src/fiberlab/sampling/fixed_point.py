@@ -63,7 +63,8 @@ from ..lobes.azimuthal_table import ChannelBands, get_table
 from ..lobes.longitudinal import prepare_longitudinal_sample, sample_longitudinal_prepared
 from ..lobes.nusselt import h_from_phi_r
 from ..lobes.quadrature import node_loop
-from ..lobes.tables import TableCache
+from ..cache import Cache, DeviceCopies
+from ..lobes.tables import uniform_cell
 from ..special import TINY_DENOMINATOR, TINY_FLOAT64, TINY_LOG_ARGUMENT, gauss_legendre, wrapped_gaussian
 
 __all__ = ["SAMPLE_DIMENSIONS", "DEFAULT_ITERATIONS", "MAX_ITERATIONS", "PROXY_LEVELS", "sample", "pdf",
@@ -257,7 +258,7 @@ class PdfTables:
         self.inv_mass = Float((1.0 / np.maximum(mass, TINY_FLOAT64)).astype(np.float32 if f32 else np.float64).ravel())
         dr.eval(self.proxy, self.tail, self.weights, self.scale, self.node_cdf, self.nodes, self.offset_cdf, self.inv_mass)
         self.P, self.n_nodes = P, len(x)
-        self._banded = {}
+        self._banded = DeviceCopies()
 
     def q_lookup(self, orders, at: str) -> ChannelBands:
         """The Q_p of ``orders`` (tabulated) as the pdf reads them: at level q, at cos theta_i
@@ -267,19 +268,14 @@ class PdfTables:
         if at not in ("incidence", "exit"):
             raise ValueError(f"q_lookup: at must be 'incidence' or 'exit', got {at!r}")
         key = (tuple(orders), at)
-        if key not in self._banded:
-            bands = incidence_bands() if at == "incidence" else exit_bands()
-            self._banded[key] = self.table.channel_bands(key[0], bands)
-        return self._banded[key]
+        bands = incidence_bands() if at == "incidence" else exit_bands()
+        return self._banded.get(key, lambda: self.table.channel_bands(key[0], bands))
 
     def probabilities(self, h, q) -> list:
         """[P(p | h; q) for p = 0 .. P + 1] (the proxy table, linear in h)."""
         Float = type(h)
-        UInt = dr.uint32_array_t(Float)
-        t = (dr.clip(h, -1.0, 1.0) + 1.0) * (0.5 * (PROXY_NODES - 1))
-        j = dr.clip(dr.floor(t), 0.0, PROXY_NODES - 2.0)
-        f = t - j
-        base = q * ((self.P + 2) * PROXY_NODES) + UInt(j)
+        j, f = uniform_cell(h, -1.0, 1.0, PROXY_NODES)
+        base = q * ((self.P + 2) * PROXY_NODES) + j
         out = []
         for p in range(self.P + 2):
             a = dr.gather(Float, self.proxy, base + p * PROXY_NODES)
@@ -292,12 +288,8 @@ class PdfTables:
         lanes: given the order, the continuous offset's CDF, so uniform on [0, 1) and as finely
         resolved as h itself (the rescaled remainder of u_p is not, with a 12-bit u_p in a renderer)."""
         Float = type(h)
-        UInt = dr.uint32_array_t(Float)
         pc = dr.clip(p, 1, self.P)
-        t = (dr.clip(h, -1.0, 1.0) + 1.0) * (0.5 * (PROXY_NODES - 1))
-        j = dr.clip(dr.floor(t), 0.0, PROXY_NODES - 2.0)
-        f = t - j
-        j = UInt(j)
+        j, f = uniform_cell(h, -1.0, 1.0, PROXY_NODES)
         row = q * ((self.P + 2) * PROXY_NODES) + pc * PROXY_NODES + j
         a = dr.gather(Float, self.proxy, row)
         b = dr.gather(Float, self.proxy, row + 1)
@@ -324,7 +316,7 @@ class PdfTables:
 
 
 #: the tables of recent materials (:func:`pdf_tables`)
-_PDF_TABLES = TableCache(16)
+_PDF_TABLES = Cache("sampler tables", 16)
 
 
 def pdf_tables(model) -> PdfTables:

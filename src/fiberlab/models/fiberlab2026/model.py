@@ -54,6 +54,7 @@ from ...lobes.azimuthal import azimuthal_scattering_sum, smooth_reflection_azimu
 from ...lobes.longitudinal import longitudinal_scattering
 from ...lobes.nusselt import TTInverse
 from ...lobes.rough_reflection import rough_reflection, rough_reflection_energy
+from ...lobes.tables import cell, uniform_cell
 from ...frame import wrap_pi
 from ...microfacets import DISTRIBUTIONS
 from .. import table_store
@@ -211,12 +212,8 @@ class FiberLab2026(ComposedModel):
     def _dense_at(self, theta_i, data, rows: int) -> list:
         """Linear reads of ``rows`` consecutive DENSE_NODES-node rows of ``data`` at theta_i."""
         Float = type(theta_i)
-        UInt = dr.uint32_array_t(Float)
         n = DENSE_NODES
-        u = (dr.clip(theta_i, -0.5 * math.pi, 0.5 * math.pi) + 0.5 * math.pi) * ((n - 1) / math.pi)
-        i = dr.clip(dr.floor(u), 0.0, n - 2.0)
-        f = u - i
-        i = UInt(i)
+        i, f = uniform_cell(theta_i, -0.5 * math.pi, 0.5 * math.pi, n)
         out = []
         for r in range(rows):
             a = dr.gather(Float, data, i + r * n)
@@ -251,16 +248,11 @@ class FiberLab2026(ComposedModel):
         """The shape table's ``rows`` (names of SHAPE_ROWS) at (theta_i, |phi|): bilinear, linear in
         theta_i on the DENSE_NODES nodes and in |phi| between the bins' centres (constant beyond)."""
         Float = type(theta_i)
-        UInt = dr.uint32_array_t(Float)
         data = self._shape_data(Float)
         n, nb = DENSE_NODES, SHAPE_BINS
-        u = (dr.clip(theta_i, -0.5 * math.pi, 0.5 * math.pi) + 0.5 * math.pi) * ((n - 1) / math.pi)
-        i = dr.clip(dr.floor(u), 0.0, n - 2.0)
-        ft = u - i
-        w = dr.clip(dr.abs(wrap_pi(phi)) * (nb / math.pi) - 0.5, 0.0, nb - 1.0)
-        j = dr.clip(dr.floor(w), 0.0, nb - 2.0)
-        fp = w - j
-        base = UInt(i) * nb + UInt(j)
+        i, ft = uniform_cell(theta_i, -0.5 * math.pi, 0.5 * math.pi, n)
+        j, fp = cell(dr.clip(dr.abs(wrap_pi(phi)) * (nb / math.pi) - 0.5, 0.0, nb - 1.0), nb)
+        base = i * nb + j
         out = []
         for r in rows:
             k = base + self.SHAPE_ROWS.index(r) * (n * nb)
