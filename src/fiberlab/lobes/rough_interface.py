@@ -17,11 +17,12 @@ from __future__ import annotations
 import drjit as dr
 
 from ..microfacets import ndf, sample_slope, smith_g1
+from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR
 
 __all__ = ["dot", "normalize", "shading_frame", "facet_normal", "reflect", "refract",
            "half_vector_reflection", "half_vector_refraction", "jacobian_reflection", "jacobian_refraction",
-           "facet_weight", "scattered_density", "sample_facet"]
+           "facet_weight", "surface_event", "scattered_density", "sample_facet"]
 
 
 def dot(a, b):
@@ -100,6 +101,17 @@ def facet_weight(i_dot_m, cos_in, cos_m, beta, distribution):
     (the Smith normalisation); the simulator's importance weight of a facet (0 where i.m <= 0)."""
     return (dr.maximum(i_dot_m, 0.0) * smith_g1(cos_in, beta, distribution)
             / dr.maximum(cos_in * cos_m, TINY_DENOMINATOR))
+
+
+def surface_event(weight, i_dot_m, eta_io, cos_on, beta, distribution, transmitted: bool = False, ok=True):
+    """``weight`` (a facet's, :func:`facet_weight`, times what came before) carried through one
+    event at that facet: reflection, weight F(i.m; eta_io) G1(o), or transmission, weight
+    (1 - F) G1(-o), each G1 zero where o leaves on the wrong side of the shading normal
+    (``cos_on`` = o.n_s; ``ok``: the refraction exists)."""
+    if transmitted:
+        return weight * (1.0 - fresnel_dielectric(i_dot_m, eta_io)) * dr.select(
+            ok & (cos_on < 0.0), smith_g1(-cos_on, beta, distribution), 0.0)
+    return weight * fresnel_dielectric(i_dot_m, eta_io) * dr.select(cos_on > 0.0, smith_g1(cos_on, beta, distribution), 0.0)
 
 
 def scattered_density(cos_in, cos_on_abs, i_dot_m, cos_m, beta, distribution, event_probability, jacobian):

@@ -63,8 +63,8 @@ from ..errors import FiberlabError
 from ..frame import direction
 from ..grid import LOBES, bin_index
 from ..lobes.rough_interface import (dot, facet_weight, half_vector_reflection, half_vector_refraction,
-                                     jacobian_reflection, jacobian_refraction, reflect, refract,
-                                     sample_facet, scattered_density, shading_frame)
+                                     jacobian_reflection, jacobian_refraction, reflect, refract, sample_facet,
+                                     scattered_density, shading_frame, surface_event)
 from ..microfacets import DISTRIBUTIONS, ndf, smith_g1
 from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR
@@ -252,7 +252,7 @@ class Huang2022(FiberModel):
         T = one * facet_weight(c, cos_in, dot(m, frame[0]), beta, dist) * self._compensation(cos_in, False)
         d, ok = refract(wi, m, 1.0 / eta)
         cos_on = dot(d, frame[0])
-        T = T * (1.0 - fresnel_dielectric(c, eta)) * dr.select(ok & (cos_on < 0.0), smith_g1(-cos_on, beta, dist), 0.0)
+        T = surface_event(T, c, eta, cos_on, beta, dist, transmitted=True, ok=ok)
         T = dr.select(d[1] * cg + d[2] * sg < 0.0, T, 0.0)
         py, pz, L = cg, sg, zero
         for p in range(1, self.max_order + 1):
@@ -275,7 +275,7 @@ class Huang2022(FiberModel):
             T = T * facet_weight(c, cos_in, dot(m, frame[0]), beta, dist) * self._compensation(cos_in, True)
             d = reflect(i, m)
             cos_on = dot(d, frame[0])
-            T = T * fresnel_dielectric(c, 1.0 / eta) * dr.select(cos_on > 0.0, smith_g1(cos_on, beta, dist), 0.0)
+            T = surface_event(T, c, 1.0 / eta, cos_on, beta, dist)
             T = dr.select(d[1] * py + d[2] * pz < 0.0, T, 0.0)
         return w, paths
 
@@ -492,12 +492,11 @@ class Huang2022(FiberModel):
         if not path.inside:
             o = reflect(i, m)
             cos_on = dot(o, ns)
-            weight = weight * fresnel_dielectric(c, eta) * dr.select(cos_on > 0.0, smith_g1(cos_on, beta, dist), 0.0)
+            weight = surface_event(weight, c, eta, cos_on, beta, dist)
         else:
             o, ok = refract(i, m, eta)
             cos_on = dot(o, ns)
-            weight = weight * (1.0 - fresnel_dielectric(c, 1.0 / eta)) * dr.select(
-                ok & (cos_on < 0.0), smith_g1(-cos_on, beta, dist), 0.0)
+            weight = surface_event(weight, c, 1.0 / eta, cos_on, beta, dist, transmitted=True, ok=ok)
         out = o[1] * path.cg + o[2] * path.sg > 0.0
         weight = dr.select(out & (cos_in > 0.0), weight, 0.0)
         return o, weight
