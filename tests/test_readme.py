@@ -82,6 +82,8 @@ CHEAP = {
     "simulate": {"--rays": "2e4"},
     "show": {},
     "model": {"--resolution": "100x50"},
+    "models": {},
+    "table": {},
     "compare": {},
     "suite run": {"--eta": "1.55", "--beta": "0.04", "--alpha-deg": "0", "--theta-i": "0.5", "--mu-a": "0",
                   "--rays": "2e4", "--scheduler": "serial", "--no-metrics": None},
@@ -125,7 +127,8 @@ def test_cheap_shell_lines_run(tmp_path):
             ran.append(name)
     finally:
         os.chdir(cwd)
-    assert {"simulate", "show", "model", "compare", "suite run", "suite status", "suite verify", "render"} <= set(ran)
+    assert {"simulate", "show", "model", "models", "table", "compare", "suite run", "suite status", "suite verify",
+            "render"} <= set(ran)
     assert (tmp_path / "sim.zarr").is_dir() and (tmp_path / "cmp.png").stat().st_size > 10_000
     assert (tmp_path / "hair.png").exists() and (tmp_path / "model.png").exists()
     assert (tmp_path / "cmp.csv").read_text().startswith("model,lobe,rel_l1")
