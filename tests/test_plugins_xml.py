@@ -27,7 +27,7 @@ def test_the_xml_example_loads_and_renders():
 
     mi.set_variant("llvm_ad_rgb")
     fiberlab.mitsuba.register()
-    scene = mi.load_string(xml_blocks()[0], parallel=False)
+    scene = mi.load_string(xml_blocks()[0])                  # Mitsuba's default (parallel) loader
     bsdfs = [s.bsdf() for s in scene.shapes()]
     assert any("fiberlab_nonsep" in str(type(b)).lower() or "fiberbsdf" in str(type(b)).lower()
                or "fiberlab" in str(b).lower() for b in bsdfs), [str(b)[:80] for b in bsdfs]

@@ -46,6 +46,22 @@ class Cache:
                 self._values.pop(next(iter(self._values)))
         return value
 
+    def lookup(self, key: Hashable):
+        """The value of ``key`` (now the most recently used), or None: a look without a build."""
+        with self._lock:
+            value = self._values.pop(key, None)
+            if value is not None:
+                self._values[key] = value
+            return value
+
+    def put(self, key: Hashable, value) -> None:
+        """Keep ``value`` under ``key`` (most recently used)."""
+        with self._lock:
+            self._values.pop(key, None)
+            self._values[key] = value
+            while len(self._values) > self.size:
+                self._values.pop(next(iter(self._values)))
+
     def clear(self) -> None:
         with self._lock:
             self._values.clear()

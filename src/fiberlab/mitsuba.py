@@ -11,13 +11,13 @@ registers ``fiberlab_<name>`` for every registered model with a plugin: ``fiberl
 ``fiberlab.models.register`` (:func:`plugin_names`; parameters: :mod:`fiberlab.render.plugins`,
 docs/plugins.md). Chiang et al. 2016 (``chiang2016``) is Mitsuba's own ``hair``.
 
-**Loading scenes.** A plugin builds its model's tables (Dr.Jit kernels) when it is constructed.
-Mitsuba's ``load_dict`` constructs the objects of a scene in parallel, as tasks of Dr.Jit's thread
-pool, and table construction there crashed about one process in 15 (docs/rendering.md). Load
-scenes that hold fiberlab BSDFs with :func:`load_dict` below (it builds their models first, on
-the calling thread), or call :func:`prepare` on the dict first, or pass ``parallel=False`` to
-Mitsuba's ``load_dict``. A BSDF loaded on its own (``mi.load_dict({"type": "fiberlab_nonsep"})``)
-is constructed on the calling thread and is safe as it is.
+**Loading scenes.** Mitsuba's default loaders (``mi.load_dict``, ``mi.load_file``,
+``mi.load_string``; parallel) are safe with fiberlab BSDFs. Mitsuba constructs the objects of a
+scene as tasks of Dr.Jit's thread pool, and a plugin that built its model's tables (Dr.Jit kernels)
+there nested one build inside another (about one process in 15 crashed, docs/rendering.md). The
+constructor does no Dr.Jit work: fiberlab's one model-builder thread builds the model while the
+constructor waits (:mod:`fiberlab.render.plugins`). :func:`prepare` (build the models of a scene
+dict before loading) and :func:`load_dict` (prepare, then load) remain as an optimisation.
 """
 from __future__ import annotations
 
@@ -43,8 +43,8 @@ def register(variant: str | None = None) -> tuple[str, ...]:
 
 
 def prepare(scene: dict) -> int:
-    """Build the models of every fiberlab BSDF in a Mitsuba scene dict on this thread (the plugins
-    then do no Dr.Jit work while the scene loads). Returns the number of fiberlab BSDFs found."""
+    """Build the models of every fiberlab BSDF in a Mitsuba scene dict before loading it (the
+    constructors then find them cached). Returns the number of fiberlab BSDFs found."""
     from .render.plugins import prepare as _prepare
 
     return _prepare(scene)

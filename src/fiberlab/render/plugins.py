@@ -32,12 +32,15 @@ material in float64 outside the AD graph.
 """
 from __future__ import annotations
 
+import copy
+import os
 import threading
 from dataclasses import dataclass, replace
 
 import drjit as dr
 import mitsuba as mi
 
+from ..cache import Cache
 from ..errors import FiberlabError
 from ..fiber import Fiber
 from ..models.options import option_table
@@ -78,22 +81,31 @@ def _demux(u, UInt32, Float):
 
 
 # ---- building the model --------------------------------------------------------------------------
-# A plugin's model needs tables (azimuthal N_p, pdf proxies, TRT geometry) computed with Dr.Jit:
-# tens of kernels and host reads. Where that work runs matters. Mitsuba 3.9 instantiates every
-# object of a scene as a task of Dr.Jit's thread pool (``load_dict(parallel=True)``, its default),
-# and a thread waiting for a Dr.Jit kernel executes other queued tasks of that pool meanwhile
-# (nanothread's ``task_wait``). Built in the constructor during a parallel load, the tables were
-# computed next to, and nested inside, other objects' construction (a fault-handler trace shows
-# FiberBSDF.__init__ inside FiberBSDF.__init__ inside a table read), and ~1 process in 15 crashed.
-# Building them lazily during mi.render (on a private thread while the renderer records its
-# kernels) crashed even more often. The one safe place is the caller's thread, before loading:
-# :func:`prepare` builds the models of every fiberlab material of a scene dict there, and the
-# constructor then only looks its model up. fiberlab's own scenes, ``fiberlab.mitsuba.load_dict``
-# and a serial ``mi.load_dict(..., parallel=False)`` (the constructor runs on the loading thread,
-# with no loader tasks to interleave) are safe; docs/rendering.md has the measurements.
-_MODELS: dict = {}
-_MODELS_LOCK = threading.Lock()
-_MODELS_SIZE = 32
+# A plugin's model needs tables (azimuthal N_p, pdf proxies, TRT geometry, fiberlab2026's simulated
+# energies) computed with Dr.Jit: tens of kernels and host reads. Where that work runs matters.
+# Mitsuba 3.9 instantiates every object of a scene as a task of Dr.Jit's thread pool
+# (``load_dict``/``load_file``/``load_string`` with parallel=True, their default), and a thread
+# waiting for a Dr.Jit kernel executes other queued tasks of that pool meanwhile (nanothread's
+# ``task_wait``). Built in the constructor, on whichever thread took the loader task, the tables of
+# one material were computed nested inside another material's half-finished build, on the same
+# thread (depth 4 seen in a five-material scene), and ~1 process in 15 crashed (docs/rendering.md).
+# Building lazily during mi.render (on a fresh private thread while the renderer records its
+# kernels) crashed even more often.
+#
+# So every model is built by ONE dedicated builder thread (:class:`_Builder`), never by a pool
+# thread: a constructor hands its material over and blocks in a plain threading wait (no Dr.Jit
+# wait, so its thread runs no pool tasks meanwhile) until the builder is idle -- its own model and
+# every build queued meanwhile are finished. fiberlab's Dr.Jit work is thus serial, on one thread
+# that lives as long as the process, and ends with dr.sync_thread(). The builder's own waits may
+# still run queued loader tasks; a fiberlab constructor run that way (on the builder thread, nested
+# in a build) cannot wait for the builder: it queues its build and returns, and since the thread
+# that requested the running build waits until the builder is idle, that queued build, too, is
+# finished before the loader task that started it ends, i.e. before the scene load returns (the
+# BSDF also resolves its model at first use, as a safety net). Models are cached per material and
+# shared by equal BSDFs. fiberlab.mitsuba.prepare (builds them before loading) is an optimisation,
+# no longer needed for safety. FIBERLAB_PLUGIN_BUILD=inline restores the old
+# constructor (built on the constructing thread): the negative control of tests/test_loader_stress.py.
+_MODELS = Cache("plugin models", 32)
 
 
 @dataclass(frozen=True)
@@ -196,31 +208,160 @@ def _variant_backend() -> str:
 
 
 def model_for(material: PluginMaterial):
-    """The library model of ``material``, every table built and finished, from the cache or built
-    now, on this thread (see the comment above :data:`_MODELS`)."""
-    key = (material, _variant_backend())
-    with _MODELS_LOCK:
-        model = _MODELS.pop(key, None)
-        if model is not None:
-            _MODELS[key] = model                 # most recently used last
-            return model
+    """The library model of ``material``, every table built and finished: from the cache, or built
+    now by the builder thread while this thread waits (see the comment above :data:`_MODELS`)."""
+    return _request(material).result()
+
+
+def _cached(key):
+    return _MODELS.lookup(key)
+
+
+def _build(key, material: PluginMaterial):
+    """Build, finish and cache the model of ``material`` on this thread (the builder, or the
+    constructing thread with FIBERLAB_PLUGIN_BUILD=inline)."""
     from .. import models
 
-    # built outside the lock: a wait below may run another plugin's construction on this thread
     model = models.get(material.model_name, material.fiber(), backend=key[1], **material.model_options())
     _warm_up(model, material.sample_kwargs())
     dr.sync_thread()
-    with _MODELS_LOCK:
-        _MODELS[key] = model
-        while len(_MODELS) > _MODELS_SIZE:
-            _MODELS.pop(next(iter(_MODELS)))
+    _MODELS.put(key, model)
     return model
 
 
+class _Job:
+    """One model being built: :meth:`result` waits for it (a threading wait, no Dr.Jit wait)."""
+
+    def __init__(self, key, material, model=None):
+        self.key, self.material = key, material
+        self.model, self.error = model, None
+        self.done = threading.Event()
+        if model is not None:
+            self.done.set()
+
+    def result(self):
+        """The model (or the build's error, raised here). Off the builder thread: waits until the
+        builder is idle, so that builds queued by nested constructors meanwhile are finished too."""
+        if not self.done.is_set():
+            if _BUILDER.is_current():
+                # asked for on the builder thread before the builder got to it (not seen: the
+                # requests of a load are finished before it returns): build it here
+                _BUILDER.run(self)
+            else:
+                _BUILDER.wait_idle()
+            self.done.wait()
+        if self.error is not None:
+            raise _fresh(self.error)
+        return self.model
+
+
+def _fresh(error: BaseException) -> BaseException:
+    """A copy of a build's stored error to raise on a requesting thread: the stored one stays free
+    of the requester's frames. (Raised as is, its traceback would reach the failed constructor's
+    ``self`` from the job, and that half-built BSDF, already in Mitsuba's registry, would outlive
+    the failed load and be traced into the next render.)"""
+    try:
+        fresh = copy.copy(error)
+    except Exception:                            # an exception type that does not copy
+        return error
+    return fresh.with_traceback(error.__traceback__)
+
+
+class _Builder:
+    """The thread that builds every plugin model of this process, one at a time (comment above
+    :data:`_MODELS`). Started on first use; restarted in a forked child."""
+
+    def __init__(self):
+        self._cond = threading.Condition()
+        self._queue: list[_Job] = []
+        self._jobs: dict = {}                    # key -> job, queued or being built
+        self._busy = False
+        self._thread: threading.Thread | None = None
+
+    def is_current(self) -> bool:
+        return self._thread is not None and threading.current_thread() is self._thread
+
+    def submit(self, key, material) -> _Job:
+        with self._cond:
+            job = self._jobs.get(key)
+            if job is None:
+                job = self._jobs[key] = _Job(key, material)
+                self._queue.append(job)
+                if self._thread is None or not self._thread.is_alive():
+                    self._thread = threading.Thread(target=self._loop, name="fiberlab-model-builder", daemon=True)
+                    self._thread.start()
+                self._cond.notify_all()
+            return job
+
+    def wait_idle(self) -> None:
+        """Until nothing is queued or being built (builds queued by nested constructors included)."""
+        with self._cond:
+            while self._queue or self._busy:
+                self._cond.wait()
+
+    def run(self, job: _Job) -> None:
+        """Build ``job`` on this thread (the builder), unless it is done or being built already."""
+        with self._cond:
+            if job.done.is_set():
+                return
+            if job not in self._queue:           # being built: by this thread, further out
+                raise FiberlabError(f"the {job.material.model_name} model was asked for inside its own build")
+            self._queue.remove(job)
+        self._finish(job)
+
+    def _finish(self, job: _Job) -> None:
+        try:
+            model = _cached(job.key)
+            job.model = model if model is not None else _build(job.key, job.material)
+        except BaseException as e:               # re-raised on the requesting thread
+            job.error = e
+        with self._cond:
+            self._jobs.pop(job.key, None)
+            job.done.set()
+            self._cond.notify_all()
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while not self._queue:
+                    self._busy = False
+                    self._cond.notify_all()
+                    self._cond.wait()
+                job = self._queue.pop(0)
+                self._busy = True
+            self._finish(job)
+
+    def _after_fork(self) -> None:
+        self.__init__()
+
+
+_BUILDER = _Builder()
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_BUILDER._after_fork)
+
+
+def _request(material: PluginMaterial) -> _Job:
+    """The job of ``material``'s model: done at once from the cache, else queued on the builder
+    (built on this thread with FIBERLAB_PLUGIN_BUILD=inline, the old constructor's behaviour)."""
+    key = (material, _variant_backend())
+    model = _cached(key)
+    if model is not None:
+        return _Job(key, material, model)
+    if os.environ.get("FIBERLAB_PLUGIN_BUILD") == "inline":
+        job = _Job(key, material)
+        try:
+            job.model = _build(key, material)
+        except BaseException as e:
+            job.error = e
+        job.done.set()
+        return job
+    return _BUILDER.submit(key, material)
+
+
 def prepare(scene: dict) -> int:
-    """Build the models of every fiberlab BSDF in a Mitsuba scene dict (nested at any depth) on
-    this thread, so that loading the scene -- also with Mitsuba's parallel loader -- does no
-    Dr.Jit work in the plugins. Returns how many fiberlab BSDFs were found."""
+    """Build the models of every fiberlab BSDF in a Mitsuba scene dict (nested at any depth) before
+    loading it (the constructors then find them cached; an optimisation: Mitsuba's loaders are safe
+    without it). Returns how many fiberlab BSDFs were found."""
     found = 0
 
     def walk(d):
@@ -258,7 +399,22 @@ class FiberBSDF(mi.BSDF):
                  | mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide | mi.BSDFFlags.NonSymmetric)
         self.m_flags = flags
         self.m_components = [flags]
-        self.model = model_for(self.material)
+        # no Dr.Jit work here (comment above _MODELS): the builder thread builds the model while
+        # this thread waits, or, nested in one of the builder's own waits, after the build in hand
+        job = _request(self.material)
+        self._job = job if _BUILDER.is_current() else None
+        self._model = None if self._job is not None else job.result()
+
+    @property
+    def model(self):
+        """The library model (resolved at first use where the constructor could not wait for it)."""
+        if self._model is None:
+            self._model, self._job = self._job.result(), None
+        return self._model
+
+    @model.setter
+    def model(self, model):
+        self._model, self._job = model, None
 
     # the parameters, as Mitsuba's hair names them
     eta = property(lambda self: self.material.material.eta)
