@@ -149,7 +149,7 @@ class ComposedModel(FiberModel):
                                     "AzimuthalProfile interface (fiberlab.models.lobe_parts)")
             if not set(lobe.geometry.depends_on) <= {"phi", "theta_o"}:
                 raise FiberlabError(f"{self.name}: order {p}'s geometry depends_on must be a subset of "
-                                    "{{'phi', 'theta_o'}}")
+                                    "{'phi', 'theta_o'}")
         return dict(lobes)
 
     def geometry(self, p: int, theta_i, theta_o, phi):

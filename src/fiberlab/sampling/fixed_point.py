@@ -36,15 +36,17 @@ what multiple importance sampling needs; ``"paper"`` is A(p, h) / (P(p | h) π_p
 final θ_d (the paper's pseudo-code), biased where θ_d moves A. Both are measured in
 tests/test_sampling_fixed_point.py and docs/sampling.md.
 
-What the sampler reads from a model (deon2011 and nonsep call it from their ``sample``, ``pdf`` and
-``eval_and_pdf``), all public:
+What the sampler reads from a model (a :class:`~fiberlab.models.lobe_sum.ComposedModel`: deon2011,
+nonsep and fiberlab2026 call it from their ``sample``, ``pdf`` and ``eval_and_pdf``), all public and
+all from the model's lobe parts (:mod:`fiberlab.models.lobe_parts`):
 
-* ``fiber``, ``Float``, ``mod``, ``backend``, ``n_nodes``, ``max_order`` (:class:`~fiberlab.models.
-  deon2011.DEon2011`'s parameters: the explicit orders 0 .. max_order, order max_order + 1 standing
-  for the closed-form tail);
-* ``geometry(p, theta_i, theta_o, phi)`` -> (theta_cone, v) and ``longitudinal(p, ...)`` -> M_p;
-* ``iterated_orders`` (:class:`~fiberlab.models.base.FiberModel`): the orders whose geometry is
-  recomputed at every fixed-point update;
+* ``fiber``, ``Float``, ``mod``, ``backend``, ``n_nodes``, ``max_order`` (the explicit orders
+  0 .. max_order, order max_order + 1 standing for the closed-form tail);
+* ``geometry(p, theta_i, theta_o, phi)`` -> (theta_cone, v) and ``longitudinal(p, ...)`` -> M_p, the
+  order's ``LongitudinalGeometry`` part; ``azimuthal_variance(p)``, its ``AzimuthalProfile``'s v_N;
+* ``iterated_orders`` and ``azimuth_first_orders``, derived from the parts' declared
+  ``depends_on``: the orders whose geometry is recomputed at every fixed-point update, and those
+  the explicit scheme draws azimuth first;
 * ``eval_and_pdf(wi, wo)`` for the default weights and ``pdf_tables`` (this module's
   :class:`PdfTables` of the material, which the model keeps once built by :func:`pdf_tables`).
 """
