@@ -12,8 +12,7 @@ the simulator's lobe energies for all but R.
   TRT, TRRT, rest; the table holds R too, unused by the lobes) per absorption channel, measured by
   the project's simulator on the incidences of :func:`energy_nodes` per material
   (:class:`~.table.FiberLab2026Table`, built by :mod:`fiberlab.tables.fiberlab2026`; every channel
-  from the same paths) and read linearly in theta_i. It
-  holds what the smooth-fiber attenuation A(p, h) of d'Eon 2011 / nonsep misses: Fresnel and
+  from the same paths) and read linearly in theta_i. It holds what the smooth-fiber attenuation A(p, h) of d'Eon 2011 / nonsep misses: Fresnel and
   transmission averaged over the rough, tilted scales, Smith shadowing, and total internal
   reflection at tilted exits, which sends TT and TRT power into higher orders and out as loss
   (docs/fiberlab2026.md, measured).
@@ -35,9 +34,9 @@ Hence int S_p dw = E_p(theta_i) exactly (up to float32) for p = TT .. rest, R in
 derived energy (less the R_NODES rule's -0.3 .. -2.1 %), the white furnace is the simulator's total
 escaping power (<= 1), and the lobe energies are the simulator's wherever the table resolves them.
 The model reads a :class:`~.table.FiberLab2026Table` (given, a file, or built once per material
-through :mod:`fiberlab.models.table_store`); it simulates nothing itself. Sampling is nonsep's explicit sampler (:mod:`fiberlab.sampling.fixed_point`, exact pdf; R drawn
-from nonsep's R proposal) with the eval / pdf weight, unbiased for these lobes because the pdf is
-the density drawn.
+through :mod:`fiberlab.models.table_store`); it simulates nothing itself. Sampling is nonsep's
+explicit sampler (:mod:`fiberlab.sampling.fixed_point`, exact pdf; R drawn from nonsep's R
+proposal) with the eval / pdf weight, unbiased for these lobes because the pdf is the density drawn.
 """
 from __future__ import annotations
 
