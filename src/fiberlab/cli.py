@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import sys
 from pathlib import Path
 from typing import Optional
@@ -311,7 +312,9 @@ def list_models(
         models.locate(name)
     for n in names:
         cls = models.model_class(n)
-        doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+        # the docstring's first paragraph, without its pointers to the module's docstring
+        doc = " ".join((cls.__doc__ or "").strip().split("\n\n")[0].split())
+        doc = re.sub(r"\s*\(module docstring[^)]*\)", "", doc)
         plugin = f"Mitsuba plugin fiberlab_{n}" if cls.plugin else "rendered by Mitsuba's hair"
         print(f"{n}  {doc}  ({plugin})")
         for opt, kind, default, text in option_table(cls.options):
