@@ -33,7 +33,8 @@ def check_rays(rays, minimum: int = 1, why: str = "") -> int:
     return int(r)
 
 
-def _finite(name: str, value) -> float:
+def finite_number(name: str, value) -> float:
+    """``value`` as a finite float (FiberlabError, one line, if it is not a number or not finite)."""
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -66,7 +67,7 @@ def as_mu_a(mu_a: float | Iterable[float]) -> tuple[float, ...]:
             raise FiberlabError(f"mu_a must be a number or a list of numbers, got {mu_a!r}") from None
     if not values:
         raise FiberlabError("mu_a must contain at least one value")
-    out = tuple(_finite("mu_a", v) for v in values)
+    out = tuple(finite_number("mu_a", v) for v in values)
     bad = [v for v in out if v < 0]
     if bad:
         raise FiberlabError(f"mu_a must be >= 0 (absorption per unit fiber radius), got {bad[0]}")
@@ -109,15 +110,15 @@ class Fiber:
     microfacets: str = DISTRIBUTIONS[0]
 
     def __post_init__(self):
-        eta = _finite("eta", self.eta)
+        eta = finite_number("eta", self.eta)
         if eta <= 0:
             raise FiberlabError(f"eta must be > 0 (relative index of refraction), got {eta}")
-        beta = _finite("beta", self.beta)
+        beta = finite_number("beta", self.beta)
         if beta < 0:
             raise FiberlabError(f"beta must be >= 0 (microfacet roughness; 0 = smooth), got {beta}")
         if beta > 10:
             raise FiberlabError(f"beta = {beta} is not a fiber roughness (expected 0 <= beta <= 10)")
-        alpha = _finite("alpha", self.alpha)
+        alpha = finite_number("alpha", self.alpha)
         if abs(alpha) >= math.pi / 4:
             raise FiberlabError(f"alpha (scale tilt, radians) must satisfy |alpha| < pi/4, got {alpha}")
         object.__setattr__(self, "eta", eta)
@@ -135,7 +136,7 @@ class Fiber:
 
 def check_theta(name: str, theta: float, open_interval: bool = True) -> float:
     """Validate a longitudinal angle in radians."""
-    t = _finite(name, theta)
+    t = finite_number(name, theta)
     limit = math.pi / 2
     if (open_interval and abs(t) >= limit) or abs(t) > limit:
         rel = "<" if open_interval else "<="

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 
 from ..errors import FiberlabError
-from ..fiber import Fiber
+from ..fiber import Fiber, finite_number
 from ..microfacets import DISTRIBUTIONS
 
 __all__ = ["HairMaterial", "EUMELANIN_SIGMA_A", "PHEOMELANIN_SIGMA_A", "sigma_a_from_melanin", "MATERIAL_KEYS",
@@ -39,15 +39,10 @@ def sigma_a_from_melanin(eumelanin: float, pheomelanin: float) -> tuple[float, f
 
 
 def _number(name: str, value) -> float:
+    """:func:`~fiberlab.fiber.finite_number`, refusing a bool (a Mitsuba or dict parameter of the wrong type)."""
     if isinstance(value, bool):
         raise FiberlabError(f"{name} must be a number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise FiberlabError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise FiberlabError(f"{name} must be finite, got {value!r}")
-    return v
+    return finite_number(name, value)
 
 
 def _rgb(value) -> tuple[float, float, float]:
