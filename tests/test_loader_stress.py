@@ -14,7 +14,6 @@ and the builder check fails. (The SIGSEGV itself is rare: docs/rendering.md has 
 """
 from __future__ import annotations
 
-import os
 import re
 import subprocess
 import sys
@@ -26,32 +25,17 @@ import pytest
 pytest.importorskip("mitsuba")
 pytest.importorskip("fiberlab.mitsuba")
 
+sys.path.insert(0, str(Path(__file__).parent))
+import child_processes  # noqa: E402
+
 CHILD = Path(__file__).with_name("loader_stress_child.py")
 BUILDER = "fiberlab-model-builder"
 
 
-def run_children(seeds, extra=(), env=None, parallel: int = 2, timeout: float = 600.0) -> list[dict]:
-    """Run one child per seed, ``parallel`` at a time (``extra``: its arguments, ``{seed}``
-    replaced; ``env``: variables set for it); per child: seed, rc, out, err."""
-    overrides, env = env or {}, {**os.environ, "PYTHONFAULTHANDLER": "1"}
-    env.pop("FIBERLAB_PLUGIN_BUILD", None)                # the fixed path unless asked for the old one
-    env.update(overrides)
-    results, running, todo = [], [], list(seeds)
-    while todo or running:
-        while todo and len(running) < parallel:
-            s = todo.pop(0)
-            args = [a.format(seed=s) for a in extra]
-            running.append((s, subprocess.Popen([sys.executable, str(CHILD), str(s), *args], stdout=subprocess.PIPE,
-                                                stderr=subprocess.PIPE, text=True, env=env)))
-        s, p = running.pop(0)
-        try:
-            out, err = p.communicate(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            out, err = p.communicate()
-            err += "\n(timed out)"
-        results.append({"seed": s, "rc": p.returncode, "out": out, "err": err})
-    return results
+def run_children(seeds, extra=(), env=None, **kw) -> list[dict]:
+    """:func:`child_processes.run_children` of this file's child, on the fixed path unless ``env``
+    asks for the old one (FIBERLAB_PLUGIN_BUILD)."""
+    return child_processes.run_children(CHILD, seeds, extra, {"FIBERLAB_PLUGIN_BUILD": None, **(env or {})}, **kw)
 
 
 def builds(result: dict) -> tuple[int, set]:
@@ -61,14 +45,8 @@ def builds(result: dict) -> tuple[int, set]:
     return int(m.group(1)), set(filter(None, m.group(2).split(",")))
 
 
-def crashed(results) -> list[dict]:
-    return [r for r in results if r["rc"] != 0 or "ok" not in r["out"].split()]
-
-
 def assert_no_crash(results) -> None:
-    bad = crashed(results)
-    detail = "\n\n".join(f"child {r['seed']}: exit {r['rc']}\n{r['err'][-3000:]}" for r in bad[:3])
-    assert not bad, f"{len(bad)} of {len(results)} loader children failed:\n{detail}"
+    child_processes.assert_no_crash(results, "loader ")
 
 
 def assert_built_by_the_builder(results) -> None:
