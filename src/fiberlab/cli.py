@@ -269,12 +269,6 @@ def show(
     console.print(f"wrote {output}")
 
 
-def _registered_models() -> list[str]:
-    from . import models
-
-    return models.names()
-
-
 def model_options(name: str, pairs, what: str = "--option", applies=("model",)) -> dict:
     """``--option NAME=VALUE`` pairs of model ``name`` as {name: value}, each parsed and checked by
     the model's declared option (one-line errors naming the options it has)."""
@@ -323,7 +317,7 @@ def list_models(
 
 @app.command()
 def model(
-    name: str = typer.Argument(..., help=", ".join(_registered_models())),
+    name: str = typer.Argument(..., help="a registered model (`fiberlab models` lists them)"),
     eta: float = typer.Option(1.55, help="relative index of refraction (fiber / medium); the models need > 1"),
     beta: float = typer.Option(0.04, help="microfacet roughness (Beckmann: RMS slope), > 0 for the models"),
     alpha_deg: float = typer.Option(0.0, "--alpha-deg", help="scale tilt in degrees, |alpha| < 45"),
