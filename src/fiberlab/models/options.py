@@ -115,10 +115,12 @@ class Option:
         return text + (" or none" if self.optional else "")
 
 
-def check_options(model: str, declared, given: dict, applies: str = "model") -> dict:
+def check_options(model: str, declared, given: dict, applies=("model",)) -> dict:
     """``given`` {name: value} checked against the declared options of ``model`` that apply to
-    ``applies`` (an unknown name is a FiberlabError naming the model's options)."""
-    table = {o.name: o for o in declared if o.applies == applies}
+    ``applies`` (one of "model", "sample", "fiber", or several; an unknown name is a FiberlabError
+    naming the model's options)."""
+    applies = (applies,) if isinstance(applies, str) else tuple(applies)
+    table = {o.name: o for o in declared if o.applies in applies}
     out = {}
     for name, value in given.items():
         if name not in table:

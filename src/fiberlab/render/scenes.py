@@ -51,6 +51,7 @@ from .. import backend as _backend  # noqa: F401  (libLLVM selection before Dr.J
 from .. import models as _models
 from ..errors import FiberlabError
 from ..microfacets import DISTRIBUTIONS
+from ..models.options import check_options
 from .material import HairMaterial
 from .curves import curve_shape
 from .hair_geometry import Strands, hair_ball, hair_patch, rotation_x
@@ -121,13 +122,7 @@ def bsdf_dict(model: str, material: HairMaterial | None = None, options: dict | 
     _check_model(model)
     cls = _models.model_class(model)
     declared = [o for o in cls.options if o.plugin or model == HAIR_MODEL]
-    table = {o.name: o for o in declared if o.applies != "fiber"}
-    opts = {}
-    for name, value in dict(options or {}).items():
-        if name not in table:
-            raise FiberlabError(f"{model} has no option {name!r} to render with (its options: "
-                                f"{', '.join(table) or 'none'})")
-        opts[name] = table[name].check(value)
+    opts = check_options(model, declared, dict(options or {}), applies=("model", "sample"))
     if m.microfacets != DISTRIBUTIONS[0] and not any(o.applies == "fiber" and o.name == "microfacets" for o in declared):
         raise FiberlabError(f"microfacets {m.microfacets!r}: {model} renders Beckmann fibers (the models that "
                             "take a distribution: " + ", ".join(n for n in render_models() if any(
