@@ -100,9 +100,13 @@ def chi2_check(model, theta_i: float, sample_count: int = 1_000_000, res=(64, 12
             u += [F(extra_rng.random(n).astype(np.float32)) for _ in range(model.sample_dimensions - dims)]
             wo, _, _ = model.sample(wi, u)
             comps = np.array([np.asarray(c, dtype=np.float64) for c in wo])
-            stats["nonfinite"] = float(np.mean(~np.isfinite(comps).all(axis=0)))
+            drawn = np.isfinite(comps).all(axis=0)
+            stats["nonfinite"] = float(np.mean(~drawn))
+            # a draw that gives no sample (NaN direction) counts for nothing: weight 0 at any direction
+            comps = np.where(drawn, comps, np.array([[1.0], [0.0], [0.0]]))
             # Mitsuba's polar axis (z) = fiber axis (x): (a, b, c) = (w_y, w_z, w_x), phi = atan2(w_z, w_y)
-            return mi.Vector3f(mi.Float(wo[1]), mi.Float(wo[2]), mi.Float(wo[0]))
+            return (mi.Vector3f(mi.Float(comps[1]), mi.Float(comps[2]), mi.Float(comps[0])),
+                    mi.Float(drawn.astype(np.float32)))
 
         def pdf_func(p):
             wo = (F(p.z), F(p.x), F(p.y))

@@ -2,14 +2,18 @@
 
 * options are validated (FiberlabError);
 * eval is deterministic, depends on phi_o - phi_i only, and eval_and_pdf / pdf / sample agree;
+  with ``stochastic`` it is an unbiased estimate of the fixed lattice's converged value;
 * analytic limits: at small roughness and no tilt, R and TT energies are the smooth fiber's
   (1/2) int F dh and (1/2) int (1 - F)^2 dh; absorption leaves R alone and scales TT down;
-* the quadrature: R at the default node count equals a 32x denser rule to 1e-3 (relative L1);
+* the quadrature: R on its 24 nodes about the specular point equals a 4096-node midpoint rule in
+  gamma (written here from rough_interface's parts) at every roughness;
 * the suite's binned image (the last event integrated over the bins) is the point image's model;
 * white furnace: the lobe energies at mu_a = 0 sum to <= 1 + 1e-3 without energy compensation,
   and the compensation raises them (the facets' single-scattering loss put back);
-* sampling: chi-square of sample against pdf (both distributions), E[weight] = int S d omega,
-  negative control: a pdf without the trapped-facet reflection term is rejected;
+* sampling: chi-square of sample against pdf (both distributions, fixed and rotated lattice; slow:
+  beta {0.04, 0.1, 0.3} x theta_i {0.3, 1} x alpha {0, +-2 deg}), E[weight] = int S d omega;
+  negative controls: a pdf without the trapped-facet reflection term, or without the R share, is
+  rejected;
 * slow: agreement with the simulator (R relative L1, lobe energies) on rough and tilted settings.
 """
 from __future__ import annotations
@@ -45,6 +49,10 @@ def _model(beta=0.3, alpha_deg=2.0, mu_a=(0.0,), microfacets="beckmann", fast=Tr
     ({}, dict(spacing="fine"), "spacing"),
     ({}, dict(n_min=2), "n_min"),
     ({}, dict(n_min=64, n_max=32), "n_max"),
+    ({}, dict(r_nodes=2), "r_nodes"),
+    ({}, dict(r_nodes=16.5), "r_nodes"),
+    ({}, dict(stochastic="yes"), "stochastic"),
+    ({}, dict(stochastic=True, stochastic_nodes=0), "stochastic_nodes"),
     ({}, dict(energy_compensation="yes"), "energy_compensation"),
     ({}, dict(bessel="pbrt"), "bessel"),
 ])
@@ -59,6 +67,8 @@ def test_registered_and_described():
     d = m.describe()
     assert d["n_nodes"] == math.ceil(math.pi / (0.5 * 0.02)) and d["microfacets"] == "beckmann"
     assert d["energy_compensation"] == 0 and m.sample_dimensions == 3
+    assert d["r_nodes"] == 24 and d["stochastic"] == 0
+    assert _model(fast=False, stochastic=True).describe()["n_nodes"] == 16
 
 
 def _random_dirs(n, rng):
@@ -95,10 +105,50 @@ def test_sample_pdf_is_pdf_and_weight_is_eval_over_pdf():
     wo, weight, pdf = m.sample(wi, [F(rng.random(n, dtype=np.float32)) for _ in range(3)])
     S, pdf2 = m.eval_and_pdf(wi, wo)
     pdf, pdf2 = np.asarray(pdf), np.asarray(pdf2)
+    # a draw whose node transmits nothing gives no sample (NaN direction, weight and pdf 0)
+    drawn = np.isfinite(np.array([np.asarray(c) for c in wo])).all(axis=0)
+    assert 0.9 < drawn.mean() and (pdf[~drawn] == 0).all()
+    for c in range(2):
+        assert (np.asarray(weight[c])[~drawn] == 0).all()
+    pdf, pdf2 = pdf[drawn], pdf2[drawn]
     np.testing.assert_allclose(pdf, pdf2, rtol=1e-6)
     assert (pdf > 0).all()
     for c in range(2):
-        np.testing.assert_allclose(np.asarray(weight[c]), np.asarray(S[c]) / pdf, rtol=1e-5, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(weight[c])[drawn], np.asarray(S[c])[drawn] / pdf, rtol=1e-5, atol=1e-9)
+
+
+def _rotations(w, psi):
+    """w (3, n) rotated by the angles psi (m,) about the fiber axis: (3, m, n)."""
+    c, s = np.cos(psi)[:, None], np.sin(psi)[:, None]
+    return np.stack([np.broadcast_to(w[0], (psi.size, w.shape[1])), c * w[1] - s * w[2], s * w[1] + c * w[2]])
+
+
+def test_stochastic_eval_is_an_unbiased_estimate_of_the_converged_lattice():
+    """With ``stochastic`` each w_i rotates the lattice by its own hash: over 4000 rotations of a
+    pair about the axis (the same physics, different hashes) the mean of the 16-node estimate
+    equals the fixed lattice at 32768 nodes within 4 standard errors + 0.5 % (the reference's own
+    quadrature error: 8192 nodes differ from it by < 0.3 % there) on TT-dominated pairs; the negative
+    control, the fixed lattice on 16 nodes, misses at some pair by more than that. (Where TRT and
+    above dominate, even 32768 fixed nodes move by +-5 % between node counts: docs/huang2022.md §4.)"""
+    fib = dict(beta=0.3, alpha_deg=2.0, mu_a=(0.25,), fast=False)
+    rough, ref = _model(stochastic=True, **fib), _model(n_min=32768, n_max=32768, **fib)
+    fixed16 = _model(n_min=16, n_max=16, **fib)
+    F = ref.Float
+    th_i = 0.5
+    phis = np.linspace(1.7, math.pi, 12)
+    wo = np.stack([np.full(12, -math.sin(0.45)), math.cos(0.45) * np.cos(phis), math.cos(0.45) * np.sin(phis)])
+    wi = np.array([[math.sin(th_i)], [math.cos(th_i)], [0.0]]) * np.ones((1, 12))
+    m = 4000
+    psi = np.random.default_rng(9).uniform(-math.pi, math.pi, m)
+    wi_r, wo_r = _rotations(wi, psi).reshape(3, -1), _rotations(wo, psi).reshape(3, -1)
+    est = np.asarray(rough.eval(tuple(F(c) for c in wi_r), tuple(F(c) for c in wo_r))[0]).reshape(m, 12)
+    mean, se = est.mean(axis=0), est.std(axis=0) / math.sqrt(m)
+    want = np.asarray(ref.eval(tuple(F(c) for c in wi), tuple(F(c) for c in wo))[0])
+    tol = 4 * se + 0.005 * want
+    assert (np.abs(mean - want) < tol).all(), (mean, want, se)
+    assert (est.std(axis=0) > 0).all()                       # the rotations do differ
+    coarse = np.asarray(fixed16.eval(tuple(F(c) for c in wi), tuple(F(c) for c in wo))[0])
+    assert (np.abs(coarse - want) > tol).any(), (coarse, want)
 
 
 def _smooth_energies(theta_i, eta=1.55, n=20001):
@@ -136,14 +186,57 @@ def test_absorption_scales_transmission_only():
     assert math.exp(-0.25 * 2.2) < ratio < math.exp(-0.25 * 1.0), ratio
 
 
-def test_r_quadrature_error_against_a_converged_rule():
-    """R at the default nodes (beta 0.1 -> 63 -> 256 nodes) against 4096 nodes: relative L1 < 1e-3
-    (measured 4e-4; docs/huang2022.md)."""
-    a = _model(beta=0.1, alpha_deg=-2.0, fast=False).image(0.8, resolution=(90, 45), supersample=1)
-    b = _model(beta=0.1, alpha_deg=-2.0, n_min=4096, n_max=4096, max_order=1).image(0.8, resolution=(90, 45),
-                                                                                   supersample=1)
-    Ra, Rb = a["S"].sel(lobe="R").values, b["S"].sel(lobe="R").values
-    assert np.abs(Ra - Rb).sum() / Rb.sum() < 1e-3
+def _r_midpoint(m, theta_i, wo, n=4096):
+    """S_R at w_i = (sin theta_i, cos theta_i, 0) by the n-point midpoint rule in gamma over the
+    visible arc, from rough_interface's parts (an independent quadrature of the model's integral)."""
+    import drjit as dr
+    from fiberlab.lobes.rough_interface import (dot, half_vector_reflection, jacobian_reflection,
+                                                scattered_density)
+
+    f = m.fiber
+    F64 = dr.llvm.Float64
+    st, ct = math.sin(theta_i), math.cos(theta_i)
+    sa, ca = math.sin(f.alpha), math.cos(f.alpha)
+    gv = math.acos(min(max(-math.tan(f.alpha) * st / ct, 0.0), 1.0))
+    k = wo[0].size
+    lane = dr.arange(dr.llvm.UInt32, k * n)
+    g = gv * (-1.0 + (2.0 * F64(lane % n) + 1.0) / n)
+    wo_l = tuple(dr.gather(F64, F64(c), lane // n) for c in wo)
+    sg, cg = dr.sincos(g)
+    wi = (st + 0.0 * g, ct + 0.0 * g, 0.0 * g)
+    ns = (sa + 0.0 * g, ca * cg, ca * sg)
+    h = half_vector_reflection(wi, wo_l)
+    c, cos_m, cos_in, cos_on = dot(wi, h), dot(h, ns), dot(wi, ns), dot(wo_l, ns)
+    dens = scattered_density(cos_in, dr.maximum(cos_on, 0.0), c, cos_m, f.beta, f.microfacets,
+                             fresnel_dielectric(c, f.eta), jacobian_reflection(wo_l, h))
+    ok = (cos_in > 0) & (cg > 0) & (c > 0) & (cos_m > 0) & (cos_on > 0) & (wo_l[1] * cg + wo_l[2] * sg > 0)
+    vals = dr.select(ok, 0.5 * cg * dens * (2.0 * gv / n), 0.0)
+    return np.asarray(dr.block_sum(vals, n), dtype=np.float64)
+
+
+@pytest.mark.parametrize("microfacets", ["beckmann", "ggx"])
+@pytest.mark.parametrize("beta", [0.3, 0.04, 0.005])
+def test_r_on_its_nodes_about_the_specular_point_is_the_converged_integral(microfacets, beta):
+    """R on its 24 nodes (g = g* + s tan t) against a 4096-node midpoint rule in gamma, on 2000 random
+    exit directions at theta_i 0.8, alpha -2 deg: relative L1 < 5e-3 at every roughness, where the
+    midpoint rule on 16 nodes misses by > 0.05 at beta <= 0.04 (the negative control; docs/huang2022.md
+    §4.1 measures both)."""
+    m = _model(beta=beta, alpha_deg=-2.0, microfacets=microfacets, max_order=1)
+    rng = np.random.default_rng(5)
+    wo = _random_dirs(2000, rng)
+    # half of the directions near the specular cone, where R is
+    wo[0, :1000] = -math.sin(0.8) + 0.3 * (rng.random(1000) - 0.5)
+    wo[1:, :1000] *= np.sqrt(np.maximum(1 - wo[0, :1000] ** 2, 0) / np.maximum((wo[1:, :1000] ** 2).sum(0), 1e-12))
+    F = m.Float
+    wi = incident(m, 0.8)
+    r = np.asarray(m.lobes(F(0.8), F(np.arcsin(np.clip(wo[0], -1, 1))), F(np.arctan2(wo[2], wo[1])))["R"][0])
+    ref = _r_midpoint(m, 0.8, wo)
+    coarse = _r_midpoint(m, 0.8, wo, n=16)
+    err = np.abs(r - ref).sum() / ref.sum()
+    assert err < 5e-3, err
+    if beta <= 0.04:
+        assert np.abs(coarse - ref).sum() / ref.sum() > 0.05
+    del wi
 
 
 def test_binned_image_is_the_point_image_with_the_last_event_integrated_over_the_bins():
@@ -197,32 +290,72 @@ def test_sample_density_is_pdf(microfacets, beta, theta_i, ires):
     ok, p, d = chi2_check(_model(beta=beta, microfacets=microfacets), theta_i, sample_count=200_000,
                           res=(32, 64), seed=7, ires=ires)
     assert ok, (p, d["messages"][-400:])
-    assert abs(d["pdf_integral"] - 1) < 2e-3 and d["nonfinite"] == 0
+    assert abs(d["pdf_integral"] - (1 - d["nonfinite"])) < 3e-3, (d["pdf_integral"], d["nonfinite"])
+
+
+CHI2_GRID = [(beta, theta_i, alpha) for beta in (0.04, 0.1, 0.3) for theta_i in (0.3, 1.0) for alpha in (0.0, 2.0, -2.0)]
+CHI2_FAST = {(0.04, 1.0, -2.0), (0.3, 0.3, 2.0)}
+
+
+@pytest.mark.parametrize("stochastic", [False, True], ids=["fixed", "stochastic"])
+@pytest.mark.parametrize("beta,theta_i,alpha", [
+    pytest.param(*c, marks=() if c in CHI2_FAST else pytest.mark.slow) for c in CHI2_GRID])
+def test_sample_density_is_pdf_over_the_grid(beta, theta_i, alpha, stochastic):
+    """Chi-square of the O(1) sampler against pdf at beta {0.04, 0.1, 0.3} x theta_i {0.3, 1} x
+    alpha {0, +-2 deg} (absorbing fiber, Beckmann; fast: two settings), on the fixed lattice and the
+    rotated one (16 nodes): 10^5 samples, 24 x 48 cells, Mitsuba's pooling."""
+    m = _model(beta=beta, alpha_deg=alpha, mu_a=(0.3,), stochastic=stochastic)
+    ok, p, d = chi2_check(m, theta_i, sample_count=100_000, res=(24, 48), seed=3, ires=24 if beta < 0.1 else 6)
+    assert ok, (p, d["messages"][-400:])
+    assert abs(d["pdf_integral"] - (1 - d["nonfinite"])) < 5e-3, (d["pdf_integral"], d["nonfinite"])
 
 
 class _WithoutTrappedTerm(Huang2022):
     """huang2022 whose pdf forgets the draws that reflect off a facet that lets no light out (a
     wrong density for the same sampler)."""
 
-    def _last(self, path, wo):
-        dens, q = super()._last(path, wo)
-        if not path.inside:
+    def _last(self, path, wo, want_pdf):
+        dens, q = super()._last(path, wo, want_pdf)
+        if not path.inside or not want_pdf:
             return dens, q
         from fiberlab.lobes.rough_interface import dot, half_vector_refraction, jacobian_refraction
-        from fiberlab.microfacets import ndf
+        from fiberlab.microfacets import visible_density
         import drjit as dr
 
         m = half_vector_refraction(path.i, wo, self.fiber.eta, 1.0)
-        cos_m = dot(m, path.frame[0])
-        ok = (dot(path.i, m) > 0.0) & (dot(wo, m) < 0.0) & (cos_m > 0.0)
+        cos_m, c = dot(m, path.frame[0]), dot(path.i, m)
+        ok = (c > 0.0) & (dot(wo, m) < 0.0) & (cos_m > 0.0)
         jac = jacobian_refraction(path.i, wo, m, self.fiber.eta, 1.0)
-        return dens, dr.select(ok, ndf(cos_m, self.fiber.beta, self.fiber.microfacets) * cos_m * jac, 0.0)
+        cos_in = dot(path.i, path.frame[0])
+        return dens, dr.select(ok, visible_density(cos_in, c, cos_m, self.fiber.beta, self.fiber.microfacets) * jac,
+                               0.0)
+
+
+class _WithoutRShare(Huang2022):
+    """huang2022 whose pdf weighs R's and the rest's densities 1/2 each instead of the sampler's R
+    share c_R (the draws are the real sampler's)."""
+
+    def pdf(self, wi, wo):
+        self._r_share = lambda st_i: 0.5 + 0.0 * st_i        # shadows the method for this call
+        try:
+            return super().pdf(wi, wo)
+        finally:
+            del self._r_share
 
 
 def test_harness_rejects_a_pdf_without_the_trapped_draws():
     wrong = _WithoutTrappedTerm(fl.Fiber(eta=1.55, beta=0.3, alpha=fl.deg(2.0)), n_min=64, n_max=64)
     ok, p, d = chi2_check(wrong, 0.5, sample_count=200_000, res=(32, 64), seed=7)
     assert not ok and d["pdf_integral"] < 0.99, (p, d["pdf_integral"])
+
+
+def test_harness_rejects_a_pdf_without_the_r_share():
+    """The right draws against a pdf that weighs R and the rest 1/2 each (its integral is still 1:
+    only the shape is wrong)."""
+    fib = fl.Fiber(eta=1.55, beta=0.1, alpha=fl.deg(2.0), mu_a=[0.5])
+    wrong = _WithoutRShare(fib, n_min=64, n_max=64)
+    ok, p, d = chi2_check(wrong, 1.0, sample_count=200_000, res=(32, 64), seed=7)
+    assert not ok and abs(d["pdf_integral"] - 1) < 0.01, (p, d["pdf_integral"])
 
 
 def test_sampled_white_furnace_is_the_integral_of_S():

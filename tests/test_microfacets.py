@@ -2,7 +2,8 @@
 
 Each distribution's D, Smith G1 and slope sampler are checked against the identities that define
 them, by numerical quadrature in double precision, never against earlier output:
-normalisation of the projected area, the Smith identity for G1, and the sampler's density.
+normalisation of the projected area, the Smith identity for G1, the sampler's density, and the
+visible-normal sampler's density (with a negative control: the D|m.n| sampler under the same test).
 """
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ import numpy as np
 import pytest
 
 from fiberlab.errors import FiberlabError
-from fiberlab.microfacets import DISTRIBUTIONS, check_distribution, ndf, sample_slope, smith_g1
+from fiberlab.microfacets import (DISTRIBUTIONS, check_distribution, ndf, sample_slope, sample_visible,
+                                  smith_g1, visible_density)
 
 F64 = dr.llvm.Float64
 F32 = dr.llvm.Float
@@ -87,6 +89,69 @@ def test_sampled_slopes_have_density_D_cos(distribution, beta):
     az = np.arctan2(np.asarray(sy), np.asarray(sx))
     counts = np.histogram(az, bins=16, range=(-math.pi, math.pi))[0]
     assert ((counts - n / 16) ** 2 / (n / 16)).sum() < 37.7     # 99.9 %, 15 dof
+
+
+def _visible_chi2(m, v, beta, distribution, bins=12):
+    """Pearson chi-square of the normals m (3, n) against visible_density from v, on bins of
+    (the CDF of tan^2 theta_m under D cos, phi_m), expected counts by the midpoint rule in those
+    variables; cells expected below 20 pooled. Returns (chi2, its 99.9 % quantile)."""
+    from scipy import stats
+
+    def cell(c, phi):
+        t2 = (1 - c * c) / np.maximum(c * c, 1e-300) / beta ** 2
+        q = 1 - np.exp(-t2) if distribution == "beckmann" else t2 / (1 + t2)
+        return np.minimum((q * bins).astype(int), bins - 1) * bins + np.minimum(
+            ((phi + math.pi) / (2 * math.pi) * bins).astype(int), bins - 1)
+
+    n = m.shape[1]
+    counts = np.bincount(cell(m[2], np.arctan2(m[1], m[0])), minlength=bins * bins)
+    # midpoints in (r, phi) (below), 60 in phi per cell; d omega = |dc/dq| dq dphi with
+    # c = (1 + beta^2 t)^(-1/2), t = tan^2 theta_m / beta^2 (the inverse of the CDF above)
+    # (q = 1 - (1 - r)^2, midpoints in r: GGX's grazing tail, dt/dq = 1 / (1 - q)^2, stays finite)
+    r = (np.arange(400 * bins) + 0.5) / (400 * bins)
+    q = 1 - (1 - r) ** 2
+    t = -np.log1p(-q) if distribution == "beckmann" else q / (1 - q)
+    dt_dq = 1 / (1 - q) if distribution == "beckmann" else 1 / (1 - q) ** 2
+    c = 1 / np.sqrt(1 + beta ** 2 * t)
+    w = 0.5 * beta ** 2 * c ** 3 * dt_dq * 2 * (1 - r) / r.size
+    phi = -math.pi + (np.arange(60 * bins) + 0.5) * (2 * math.pi / (60 * bins))
+    C, P = np.meshgrid(c, phi, indexing="ij")
+    s = np.sqrt(1 - C * C)
+    vm = v[0] * s * np.cos(P) + v[1] * s * np.sin(P) + v[2] * C
+    d = np_of(visible_density, np.full(C.size, v[2]), vm.ravel(), C.ravel(), beta, distribution).reshape(C.shape)
+    expected = np.bincount(cell(C, P).ravel(), weights=(d * w[:, None] * (2 * math.pi / phi.size)).ravel(),
+                           minlength=bins * bins) * n
+    assert abs(expected.sum() / n - 1) < 1e-3, expected.sum() / n        # the density integrates to 1
+    keep = expected >= 20
+    obs = np.append(counts[keep], counts[~keep].sum())
+    exp = np.append(expected[keep], expected[~keep].sum())
+    if exp[-1] < 20:
+        obs, exp = obs[:-1], exp[:-1]
+    chi2 = float(((obs - exp) ** 2 / exp).sum())
+    return chi2, stats.chi2.ppf(0.999, len(obs) - 1)
+
+
+@pytest.mark.parametrize("distribution", DISTRIBUTIONS)
+@pytest.mark.parametrize("beta", [0.1, 0.5])
+@pytest.mark.parametrize("theta_v", [0.0, 0.8, 1.4])
+def test_visible_normals_have_the_visible_density(distribution, beta, theta_v):
+    """sample_visible draws m with density G1(v) max(0, v.m) D(m) / (v.n) (2^20 normals, float32 as in
+    the models; chi-square at 99.9 %), and that density integrates to 1; negative control at
+    grazing incidence: normals drawn from D(m)|m.n| are rejected by the same test."""
+    n = 1 << 20
+    rng = np.random.default_rng(8)
+    v = (math.sin(theta_v) * math.cos(0.4), math.sin(theta_v) * math.sin(0.4), math.cos(theta_v))
+    u1, u2 = (F32(rng.random(n, dtype=np.float32)) for _ in range(2))
+    m = np.array([np.asarray(x, dtype=np.float64) for x in sample_visible(tuple(F32(x) for x in v), u1, u2, beta,
+                                                                            distribution)])
+    assert np.isfinite(m).all() and (m[2] >= 0).all()
+    chi2, limit = _visible_chi2(m, v, beta, distribution)
+    assert chi2 < limit, (chi2, limit)
+    if theta_v == 1.4:
+        sx, sy = (np.asarray(x, dtype=np.float64) for x in sample_slope(u1, u2, beta, distribution))
+        k = 1 / np.sqrt(1 + sx * sx + sy * sy)
+        wrong = np.array([-sx * k, -sy * k, k])
+        assert _visible_chi2(wrong, v, beta, distribution)[0] > 10 * limit
 
 
 def test_the_two_distributions_differ():

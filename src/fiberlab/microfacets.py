@@ -105,3 +105,69 @@ def ndf(cos_m, beta, distribution: str = "beckmann"):
         tan2 = (1.0 - c2) / dr.maximum(c2, TINY_DENOMINATOR)
         d = dr.exp(-tan2 / b2) / (dr.pi * b2 * dr.maximum(c2 * c2, TINY_DENOMINATOR))
     return dr.select(c > 0.0, d, 0.0)
+
+
+#: Newton steps of the Beckmann visible-slope inversion (each also bisects its bracket): the CDF
+#: residual is below float32 rounding after 4-5 from the bracket's midpoint guess
+_VISIBLE_NEWTON_STEPS = 16
+_SQRT_PI_INV = 0.5641895835477563
+#: largest float32 below 1: the upper end of erf's range the inversion may reach
+_ERF_MAX = 0.99999994
+
+
+def sample_visible(v, u1, u2, beta, distribution: str = "beckmann"):
+    """A microfacet normal m drawn from the distribution of normals visible from v (Heitz & d'Eon
+    2014): density :func:`visible_density` = G1(v) max(0, v.m) D(m) / (v.n).
+
+    ``v`` = (v_x, v_y, v_z) and the returned m are in the local frame of the macro normal (z); v_z
+    must be > 0. Both distributions first stretch v by beta, so that the problem is the one of
+    unit roughness, and map the unit-roughness facet back. GGX: Dupuy & Benyoub 2023's spherical
+    cap (exact, closed form). Beckmann: the unit visible slopes; y is Gaussian, x inverts the CDF
+    C(x) = (1 + erf x) / 2 + tan(t) exp(-x^2) / (2 sqrt pi) (t: the stretched v's polar angle) by
+    safeguarded Newton steps in b = erf(x), where dC/db = (1 - x tan t) / 2 -- exact to rounding.
+    """
+    vx, vy, vz = v
+    sx, sy, sz = beta * vx, beta * vy, vz
+    inv = dr.rsqrt(dr.maximum(sx * sx + sy * sy + sz * sz, TINY_DENOMINATOR))
+    sx, sy, sz = sx * inv, sy * inv, sz * inv
+    if distribution == "ggx":
+        sin_p, cos_p = dr.sincos(dr.two_pi * u1)
+        z = (1.0 - u2) * (1.0 + sz) - sz
+        r = dr.sqrt(dr.clip(1.0 - z * z, 0.0, 1.0))
+        hx, hy, hz = r * cos_p + sx, r * sin_p + sy, z + sz
+        mx, my, mz = beta * hx, beta * hy, dr.maximum(hz, 0.0)
+    else:
+        rho = dr.sqrt(dr.maximum(sx * sx + sy * sy, 0.0))
+        tan_t = rho / dr.maximum(sz, TINY_DENOMINATOR)
+        cot_t = sz / dr.maximum(rho, TINY_DENOMINATOR)
+        b_hi = dr.minimum(dr.erf(dr.minimum(cot_t, 10.0)), _ERF_MAX)
+        target = u1 * ((1.0 + b_hi) * 0.5 + tan_t * _SQRT_PI_INV * 0.5 * dr.exp(-cot_t * cot_t))
+        lo, hi = -_ERF_MAX + 0.0 * u1, b_hi + 0.0 * u1
+        b = 0.5 * (lo + hi)
+        for _ in range(_VISIBLE_NEWTON_STEPS):
+            x = dr.erfinv(b)
+            value = (1.0 + b) * 0.5 + tan_t * _SQRT_PI_INV * 0.5 * dr.exp(-x * x) - target
+            # C is increasing in b: keep the root bracketed, and bisect where Newton leaves the bracket
+            lo = dr.select(value < 0.0, b, lo)
+            hi = dr.select(value < 0.0, hi, b)
+            slope = dr.maximum(0.5 * (1.0 - x * tan_t), 1e-7)
+            b_new = b - value / slope
+            b = dr.select((b_new >= lo) & (b_new <= hi), b_new, 0.5 * (lo + hi))
+        x = dr.erfinv(b)
+        y = dr.erfinv(dr.clip(2.0 * u2 - 1.0, -_ERF_MAX, _ERF_MAX))
+        # rotate the slopes from the stretched v's azimuth, unstretch; m = (-slope_x, -slope_y, 1)
+        cos_v = dr.select(rho > 0.0, sx / dr.maximum(rho, TINY_DENOMINATOR), 1.0)
+        sin_v = dr.select(rho > 0.0, sy / dr.maximum(rho, TINY_DENOMINATOR), 0.0)
+        mx = -beta * (cos_v * x - sin_v * y)
+        my = -beta * (sin_v * x + cos_v * y)
+        mz = 1.0 + 0.0 * x
+    inv = dr.rsqrt(dr.maximum(mx * mx + my * my + mz * mz, TINY_DENOMINATOR))
+    return mx * inv, my * inv, mz * inv
+
+
+def visible_density(cos_v, v_dot_m, cos_m, beta, distribution: str = "beckmann", g1_v=None):
+    """Density per solid angle of m under :func:`sample_visible` from v: G1(v) max(0, v.m) D(m) / (v.n)
+    (``cos_v`` = v.n > 0, ``cos_m`` = m.n; ``g1_v``: G1(v) if the caller has it). It integrates to 1
+    over m by Smith's normalisation."""
+    g1 = smith_g1(cos_v, beta, distribution) if g1_v is None else g1_v
+    return g1 * dr.maximum(v_dot_m, 0.0) * ndf(cos_m, beta, distribution) / dr.maximum(cos_v, TINY_DENOMINATOR)

@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import drjit as dr
 
-from ..microfacets import ndf, sample_slope, smith_g1
+from ..microfacets import ndf, sample_slope, sample_visible, smith_g1
 from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR
 
 __all__ = ["dot", "normalize", "shading_frame", "facet_normal", "reflect", "refract",
            "half_vector_reflection", "half_vector_refraction", "jacobian_reflection", "jacobian_refraction",
-           "facet_weight", "surface_event", "scattered_density", "sample_facet"]
+           "facet_weight", "surface_event", "scattered_density", "sample_facet", "sample_visible_facet"]
 
 
 def dot(a, b):
@@ -55,6 +55,15 @@ def sample_facet(frame, u1, u2, beta, distribution):
     """A microfacet normal with density D(m) |m.n_s| (microfacets.sample_slope)."""
     sx, sy = sample_slope(u1, u2, beta, distribution)
     return facet_normal(frame, sx, sy)
+
+
+def sample_visible_facet(frame, i, u1, u2, beta, distribution):
+    """A microfacet normal visible from i (i.n_s > 0), with density
+    microfacets.visible_density(i.n_s, i.m, m.n_s): i in the shading frame, microfacets.sample_visible,
+    and back."""
+    ns, t1, t2 = frame
+    mx, my, mz = sample_visible((dot(i, t1), dot(i, t2), dot(i, ns)), u1, u2, beta, distribution)
+    return tuple(mx * t1[k] + my * t2[k] + mz * ns[k] for k in range(3))
 
 
 def reflect(i, m):
@@ -96,11 +105,12 @@ def jacobian_refraction(i, o, m, eta_i, eta_o):
     return eta_o * eta_o * dr.abs(dot(o, m)) / dr.maximum(den * den, TINY_DENOMINATOR)
 
 
-def facet_weight(i_dot_m, cos_in, cos_m, beta, distribution):
+def facet_weight(i_dot_m, cos_in, cos_m, beta, distribution, g1_in=None):
     """|i.m| G1(i) / (|i.n_s| |m.n_s|) for m drawn with density D(m)|m.n_s|: expectation 1 over m
-    (the Smith normalisation); the simulator's importance weight of a facet (0 where i.m <= 0)."""
-    return (dr.maximum(i_dot_m, 0.0) * smith_g1(cos_in, beta, distribution)
-            / dr.maximum(cos_in * cos_m, TINY_DENOMINATOR))
+    (the Smith normalisation); the simulator's importance weight of a facet (0 where i.m <= 0).
+    ``g1_in``: G1(i) where the caller has it already (a path's interface serves two events)."""
+    g1 = smith_g1(cos_in, beta, distribution) if g1_in is None else g1_in
+    return dr.maximum(i_dot_m, 0.0) * g1 / dr.maximum(cos_in * cos_m, TINY_DENOMINATOR)
 
 
 def surface_event(weight, i_dot_m, eta_io, cos_on, beta, distribution, transmitted: bool = False, ok=True):
@@ -114,10 +124,12 @@ def surface_event(weight, i_dot_m, eta_io, cos_on, beta, distribution, transmitt
     return weight * fresnel_dielectric(i_dot_m, eta_io) * dr.select(cos_on > 0.0, smith_g1(cos_on, beta, distribution), 0.0)
 
 
-def scattered_density(cos_in, cos_on_abs, i_dot_m, cos_m, beta, distribution, event_probability, jacobian):
+def scattered_density(cos_in, cos_on_abs, i_dot_m, cos_m, beta, distribution, event_probability, jacobian,
+                      g1_in=None):
     """Density per solid angle of the direction a photon leaves a rough facet with: the Walter BSDF
     times |o.n_s|, D(m) |i.m| G1(i) G1(o) P(event) J / |i.n_s|, with J = d omega_m / d omega_o and
-    P(event) the Fresnel factor of the chosen event (F or 1 - F)."""
-    g = smith_g1(cos_in, beta, distribution) * smith_g1(cos_on_abs, beta, distribution)
+    P(event) the Fresnel factor of the chosen event (F or 1 - F); ``g1_in`` as in facet_weight."""
+    g1 = smith_g1(cos_in, beta, distribution) if g1_in is None else g1_in
+    g = g1 * smith_g1(cos_on_abs, beta, distribution)
     d = ndf(cos_m, beta, distribution)
     return d * dr.maximum(i_dot_m, 0.0) * g * event_probability * jacobian / dr.maximum(cos_in, TINY_DENOMINATOR)

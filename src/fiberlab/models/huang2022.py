@@ -1,46 +1,55 @@
 """Huang, Hullin & Hanika 2022, "A Microfacet-based Hair Scattering Model" (CGF 41(4), EGSR),
-as a deterministic far-field model on the simulator's physics (docs/huang2022.md).
+as a far-field model on the simulator's physics (docs/huang2022.md).
 
 The fiber is the simulator's: a unit circle cross-section whose surface carries microfacets
 (Beckmann or GGX, width beta) around the shading normal tilted by alpha toward +x; at every
 interface a photon meets a facet m drawn from D(m)|m.n_s|, reflects with probability F(i.m),
 is masked and shadowed by Smith's separable G1(i) G1(o), and must leave the macro surface on the
 chosen side; inside, it is absorbed with exp(-mu_a L) along the exact chords. The far-field S
-averages the offset h over [-1, 1].
+averages the offset h over [-1, 1] (density 1/2).
 
-The model is a fixed quadrature of that process over the offset and the microfacets, with the
-*last* interface evaluated analytically for the requested exit direction:
+S is a quadrature of that process over the offset and the microfacets, with the *last*
+interface evaluated analytically for the requested exit direction (its facet is fixed by the
+generalised half vector; the photon's density per solid angle there is Walter's BSDF times
+|o.n_s|, :func:`~fiberlab.lobes.rough_interface.scattered_density`):
 
-* **nodes**: N midpoints gamma_j of the visible arc of entry points (the macro and the shading
-  normal both face w_i), with weight (1/2) cos gamma_j d gamma (dh = cos gamma d gamma);
-* **internal events**: order p's path at node j draws its first p facets (the entry refraction
-  and p - 1 internal reflections) from the uniforms u_d(j) = radical inverse of j in the d-th
-  prime base (with gamma_j, a Hammersley point set), mapped by ``microfacets.sample_slope``,
-  weighted exactly as the
-  simulator weights them (:func:`~fiberlab.lobes.rough_interface.facet_weight`, Fresnel, G1 of
-  the scattered ray, the side conditions): the throughput T_jp(mu_a) up to the last interface;
-* **last event**: the facet that sends the path into w_o is fixed by the (generalised) half
-  vector, and the photon's density per solid angle there is Walter's BSDF times |o.n_s|
-  (:func:`~fiberlab.lobes.rough_interface.scattered_density`):
+* **R** (p = 0) has no internal event and its half vector does not depend on the entry point, so
+  S_R is one integral over the visible arc of entry points (the macro and the shading normal both
+  face w_i). It is done with ``r_nodes`` nodes that follow the lobe: g = g* + s tan t, midpoints in
+  t, with g* the point whose shading normal is nearest the half vector and s the width in g over
+  which D falls by 1/e (:meth:`Huang2022._reflection`). The error does not grow as beta shrinks
+  (docs/huang2022.md §4.1).
+* **TT and above** (p >= 1): N nodes g_j, the midpoint rule in g over the visible arc (weight
+  (1/2) cos g_j dg, as dh = cos g dg); order p's path at node j meets its first p facets (the entry refraction and p - 1
+  internal reflections) at the uniforms u_d(j) = radical inverse of j in the d-th prime base (with
+  the nodes, a Hammersley set), mapped by ``microfacets.sample_slope`` and weighted exactly as
+  the simulator weights them (facet weight, Fresnel, G1 of the scattered ray, the side
+  conditions): the throughput T_jp(mu_a) up to the last interface, and
 
       S_p(w_i, w_o) = sum_j w_j T_jp f_jp(w_o).
 
-R (p = 0) has no internal event: its nodes are a midpoint rule in gamma of the exact R integral.
-N = clip(ceil(pi / (spacing beta)), n_min, n_max): the node spacing follows the width of the
-microfacet lobe (Cycles uses 0.7-0.8 beta; docs/huang2022.md measures the error against a
-converged reference). Orders above ``max_order`` are not evaluated (their energy is measured in
-the doc); orders 4 ... max_order are the ``rest`` lobe.
+  N = clip(ceil(pi / (spacing beta)), n_min, n_max) (256 at beta >= 0.025). With ``stochastic``
+  the lattice (the node offset and every facet uniform) is rotated by a pseudo-random shift
+  hashed from w_i's bits, on ``stochastic_nodes`` nodes (16): each call is then an unbiased
+  estimate of the continuous model (Cranley-Patterson rotation) at a sixteenth of the cost, the
+  renderer's choice (Cycles also draws one facet set per call); scoring uses the fixed lattice.
+  Orders above ``max_order`` are not evaluated; orders 4 ... max_order are the ``rest`` lobe.
 
-**Sampling** draws a node and an order with probability P_jp proportional to w_j T_jp (channel
-mean), then the last facet from D(m)|m.n_s| and reflects or refracts w_i's path through it. The
-density of w_o is the mixture
+**Sampling** is O(1) in the node count: u0 picks R with probability c_R(theta_i) (R's share of a
+smooth fiber's R + TT energy, a table) or the rest, and, rescaled, either R's entry offset h
+uniformly over the visible arc, or a node j uniformly (the node weights' cos g_j is left to the
+sample weight) and then an order p >= 1 with probability
+P(p|j) = T_jp / sum_q T_jq (channel means). u1, u2 draw the last facet from the normals visible
+from the path's direction (``microfacets.sample_visible``: VNDF, exact for both distributions),
+which reflects (R) or refracts the path out, reflecting where it totally reflects. The density
+of w_o is
 
-      pdf(w_o) = sum_jp P_jp D(m_jp)(m_jp . n_s) |d omega_m / d omega_o|,
+      pdf = c_R int (cos g / (2 sin g_v)) D_i(h_R) J_R dg + (1 - c_R) (1/N) sum_j sum_p P(p|j) q_jp(w_o),
 
-evaluated exactly by the same loop as S, so weight = S / pdf. Where the drawn facet lets no light
-out (i.m <= 0, total internal reflection) the draw reflects about it (back into the fiber, where
-S = 0), and the pdf has that term too, so it integrates to 1. Only an incidence that sees no
-surface at all (the visible arc is empty) gives no sample: a NaN direction, weight and pdf 0.
+the first integral by R's nodes, the sum in the loop of S (``eval_and_pdf`` does both in one
+pass), with D_i the visible-normal density and J the Jacobians; weight = S / pdf. A node whose
+path transmits nothing gives no sample (a NaN direction, weight and pdf 0: the pdf is the density
+of the draws that give one), as does an incidence that sees no surface at all.
 
 **Energy compensation** (``energy_compensation=True``, off by default) divides every interface
 event by the directional albedo E(|i.n_s|) of a flat interface with the same microfacets
@@ -64,8 +73,8 @@ from ..frame import direction
 from ..grid import LOBES, bin_index
 from ..lobes.rough_interface import (dot, facet_weight, half_vector_reflection, half_vector_refraction,
                                      jacobian_reflection, jacobian_refraction, reflect, refract, sample_facet,
-                                     scattered_density, shading_frame, surface_event)
-from ..microfacets import DISTRIBUTIONS, ndf, smith_g1
+                                     sample_visible_facet, scattered_density, shading_frame, surface_event)
+from ..microfacets import DISTRIBUTIONS, smith_g1, visible_density
 from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR
 from ..jit_inputs import public_call
@@ -107,6 +116,15 @@ def radical_inverse(j, base: int, digits: int, Float):
     return r
 
 
+def _mix(x):
+    """Murmur3's 32-bit finaliser: every bit of x stirred into every bit of the result."""
+    x = x ^ (x >> 16)
+    x = x * 0x85EBCA6B
+    x = x ^ (x >> 13)
+    x = x * 0xC2B2AE35
+    return x ^ (x >> 16)
+
+
 def _bucket(p: int) -> str:
     return LOBES[min(p, len(LOBES) - 1)]
 
@@ -114,39 +132,57 @@ def _bucket(p: int) -> str:
 class _Path:
     """State of one order's path at a node when it reaches its last interface: the direction i
     toward where the light came from, the shading frame, the outward macro normal (cos g, sin g),
-    whether the point is inside, the geometric throughput and the internal length."""
+    whether the point is inside, the geometric throughput, the internal length and G1 of i there
+    (None: not computed; the interface's exit and its internal reflection share it)."""
 
-    __slots__ = ("i", "frame", "cg", "sg", "inside", "T", "L")
+    __slots__ = ("i", "frame", "cg", "sg", "inside", "T", "L", "g1")
 
-    def __init__(self, i, frame, cg, sg, inside, T, L):
+    def __init__(self, i, frame, cg, sg, inside, T, L, g1=None):
         self.i, self.frame, self.cg, self.sg, self.inside, self.T, self.L = i, frame, cg, sg, inside, T, L
+        self.g1 = g1
 
 
 MAX_ORDER = Option("max_order", int, 4, "highest internal order evaluated (TRRT and above fill the rest lobe)",
                    low=1, high=8)
-SPACING = Option("spacing", float, 0.5, "node spacing in h in units of beta", low=0.0, high=4.0, low_open=True,
-                 plugin=False)
-N_MIN = Option("n_min", int, 256, "fewest quadrature nodes in h", low=4, high=1 << 16, plugin=False)
-N_MAX = Option("n_max", int, 2048, "most quadrature nodes in h (>= n_min)", low=4, high=1 << 16, plugin=False)
+R_NODES = Option("r_nodes", int, 24, "nodes of R's quadrature, placed about the specular point by the lobe's "
+                 "width", low=4, high=1 << 12)
+SPACING = Option("spacing", float, 0.5, "node spacing in h for TT and above, in units of beta", low=0.0, high=4.0,
+                 low_open=True, plugin=False)
+N_MIN = Option("n_min", int, 256, "fewest nodes in h for TT and above", low=4, high=1 << 16, plugin=False)
+N_MAX = Option("n_max", int, 2048, "most nodes in h for TT and above (>= n_min)", low=4, high=1 << 16, plugin=False)
+STOCHASTIC = Option("stochastic", bool, False, "TT and above on stochastic_nodes nodes, their lattice rotated by "
+                    "a pseudo-random shift per incident direction (unbiased; for rendering)")
+STOCHASTIC_NODES = Option("stochastic_nodes", int, 16, "nodes for TT and above with stochastic", low=1,
+                          high=1 << 16)
 ENERGY_COMPENSATION = Option("energy_compensation", bool, False, "Cycles-style compensation of the facets' "
                              "single-scattering loss")
 MICROFACETS = Option("microfacets", str, DISTRIBUTIONS[0], "microfacet distribution of the fiber",
                      choices=DISTRIBUTIONS, applies="fiber")
 
+#: |sin theta_i| cells of the sampler's R share (module docstring, "Sampling")
+_R_SHARE_SIZE = 33
+#: bounds of the R share: neither group is ever starved of samples
+_R_SHARE_MIN, _R_SHARE_MAX = 0.05, 0.95
+#: width of R's node map in gamma never below this (radians): the map stays finite at tiny beta
+_R_SCALE_MIN = 1e-4
+
 
 class Huang2022(FiberModel):
     """The microfacet fiber model of Huang, Hullin & Hanika 2022 (module docstring).
 
-    Options: ``max_order`` (highest internal order evaluated, default 4), ``spacing`` (node spacing
-    in units of beta, default 0.5), ``n_min``/``n_max`` (bounds of the node count, 256 / 2048),
-    ``energy_compensation`` (default False), ``dtype``, ``backend``.
+    Options: ``max_order`` (highest internal order evaluated, default 4), ``r_nodes`` (R's nodes,
+    16), ``spacing`` (TT+ node spacing in units of beta, 0.5), ``n_min``/``n_max`` (bounds of the TT+
+    node count, 256 / 2048), ``stochastic`` / ``stochastic_nodes`` (False / 16),
+    ``energy_compensation`` (False), ``dtype``, ``backend``.
     """
 
     name = "huang2022"
     sample_dimensions = 3
-    options = (MAX_ORDER, SPACING, N_MIN, N_MAX, ENERGY_COMPENSATION, DTYPE, BACKEND, MICROFACETS)
+    options = (MAX_ORDER, R_NODES, SPACING, N_MIN, N_MAX, STOCHASTIC, STOCHASTIC_NODES, ENERGY_COMPENSATION,
+               DTYPE, BACKEND, MICROFACETS)
 
-    def __init__(self, fiber, *, max_order: int = 4, spacing: float = 0.5, n_min: int = 256, n_max: int = 2048,
+    def __init__(self, fiber, *, max_order: int = 4, r_nodes: int = 24, spacing: float = 0.5, n_min: int = 256,
+                 n_max: int = 2048, stochastic: bool = False, stochastic_nodes: int = 16,
                  energy_compensation: bool = False, dtype: str = "float32", backend: str = "llvm"):
         super().__init__(fiber, dtype=dtype, backend=backend)
         if not fiber.eta > 1.0:
@@ -154,30 +190,82 @@ class Huang2022(FiberModel):
         if not fiber.beta > 0.0:
             raise FiberlabError(f"huang2022 needs beta > 0 (a smooth fiber has no microfacet lobe), got {fiber.beta}")
         self.max_order = MAX_ORDER.check(max_order)
+        self.r_nodes = R_NODES.check(r_nodes)
         self.spacing = spacing = SPACING.check(spacing)
         self.n_min = N_MIN.check(n_min)
         self.n_max = N_MAX.check(n_max)
         if self.n_max < self.n_min:
             raise FiberlabError(f"n_max must be >= n_min = {self.n_min}, got {n_max!r}")
+        self.stochastic = STOCHASTIC.check(stochastic)
+        self.stochastic_nodes = STOCHASTIC_NODES.check(stochastic_nodes)
         self.energy_compensation = ENERGY_COMPENSATION.check(energy_compensation)
-        self.n_nodes = int(min(max(math.ceil(math.pi / (spacing * fiber.beta)), self.n_min), self.n_max))
-        # digits of the radical inverses: enough for every node index
-        self._digits = [max(1, math.ceil(math.log(self.n_max) / math.log(b)) + 1) for b in PRIMES]
+        if self.stochastic:
+            self.n_nodes = self.stochastic_nodes
+        else:
+            self.n_nodes = int(min(max(math.ceil(math.pi / (spacing * fiber.beta)), self.n_min), self.n_max))
         # the fiber's numbers as opaque JIT variables: models of other fibers reuse the same kernels
         F, UInt32 = self.Float, self.mod.UInt32
         self._p = dict(beta=dr.opaque(F, fiber.beta), eta=dr.opaque(F, fiber.eta),
                        sin_a=dr.opaque(F, math.sin(fiber.alpha)), cos_a=dr.opaque(F, math.cos(fiber.alpha)),
                        tan_a=dr.opaque(F, math.tan(fiber.alpha)), n=dr.opaque(UInt32, self.n_nodes),
-                       inv_n=dr.opaque(F, 1.0 / self.n_nodes),
+                       inv_n=dr.opaque(F, 1.0 / self.n_nodes), r_n=dr.opaque(UInt32, self.r_nodes),
+                       inv_r_n=dr.opaque(F, 1.0 / self.r_nodes),
                        mu=[dr.opaque(F, mu) for mu in fiber.mu_a])
         self.lobe_names = tuple(dict.fromkeys(_bucket(p) for p in range(self.max_order + 1)))
+        self._lattice_table = self._lattice_uniforms()
+        self._r_share_table = self._r_shares()
         self._E = None
         if self.energy_compensation:
             self._E = (self._albedo_table(fiber.eta), self._albedo_table(1.0 / fiber.eta))
 
     def describe(self) -> dict:
-        return {"max_order": self.max_order, "spacing": self.spacing, "n_nodes": self.n_nodes,
-                "microfacets": self.fiber.microfacets, "energy_compensation": int(self.energy_compensation)}
+        return {"max_order": self.max_order, "r_nodes": self.r_nodes, "spacing": self.spacing,
+                "n_nodes": self.n_nodes, "stochastic": int(self.stochastic), "microfacets": self.fiber.microfacets,
+                "energy_compensation": int(self.energy_compensation)}
+
+    # -- tables of the construction -------------------------------------------------------------------
+    def _lattice_uniforms(self):
+        """The internal facets' uniforms u_d(j), node-major (2 max_order per node): the radical
+        inverse of j in the d-th prime base (with the nodes' (j + 1/2) / N, a Hammersley set)."""
+        UInt32, F64 = self.mod.UInt32, self.mod.Float64
+        j = dr.arange(UInt32, self.n_nodes)
+        dims = 2 * self.max_order
+        cols = []
+        for d in range(dims):
+            digits = max(1, math.ceil(math.log(max(self.n_nodes, 2)) / math.log(PRIMES[d])) + 1)
+            cols.append(np.asarray(radical_inverse(j, PRIMES[d], digits, F64), dtype=np.float64))
+        table = np.minimum(np.stack(cols, axis=1).ravel(), _ONE_MINUS)
+        return self.Float(table.astype(np.float32 if self.dtype == "float32" else np.float64))
+
+    def _r_shares(self):
+        """The sampler's probability of drawing R, on a grid of |sin theta_i|: R's share of a smooth
+        fiber's R + TT energy (Fresnel at the untilted normal; TT attenuated along its chord by the
+        channels' mean transmittance). Any function of theta_i would give an exact pdf; this one
+        keeps the weights near the lobes' albedos."""
+        eta, mu = self.fiber.eta, np.asarray(self.fiber.mu_a, dtype=np.float64)
+        h = (np.arange(64) + 0.5) / 64 * 2.0 - 1.0
+        F64 = self.mod.Float64
+        out = []
+        for st in np.linspace(0.0, 1.0, _R_SHARE_SIZE):
+            ct = math.sqrt(max(1.0 - st * st, 0.0))
+            f = np.asarray(fresnel_dielectric(F64(ct * np.sqrt(1.0 - h * h)), eta), dtype=np.float64)
+            if ct <= 0.0:
+                out.append(_R_SHARE_MAX)
+                continue
+            eta_p = math.sqrt(eta * eta - st * st) / ct
+            cos_tt = math.sqrt(max(1.0 - (st / eta) ** 2, 1e-12))
+            chord = 2.0 * np.sqrt(np.maximum(1.0 - (h / eta_p) ** 2, 0.0)) / cos_tt
+            e_r = f.mean()
+            e_t = ((1.0 - f) ** 2 * np.exp(-np.outer(mu, chord)).mean(axis=0)).mean()
+            out.append(min(max(e_r / max(e_r + e_t, 1e-12), _R_SHARE_MIN), _R_SHARE_MAX))
+        return self.Float(np.asarray(out, dtype=np.float32 if self.dtype == "float32" else np.float64))
+
+    def _r_share(self, st_i):
+        x = dr.clip(dr.abs(st_i), 0.0, 1.0) * (_R_SHARE_SIZE - 1)
+        i0 = dr.minimum(self.mod.UInt32(dr.floor(x)), _R_SHARE_SIZE - 2)
+        t = x - self.Float(i0)
+        return dr.lerp(dr.gather(self.Float, self._r_share_table, i0),
+                       dr.gather(self.Float, self._r_share_table, i0 + 1), t)
 
     # -- energy compensation ------------------------------------------------------------------------
     def _albedo_table(self, eta_t_over_i: float):
@@ -224,22 +312,42 @@ class Huang2022(FiberModel):
         c = -self._p["tan_a"] * st_i / dr.maximum(ct_i, TINY_DENOMINATOR)
         return dr.acos(dr.clip(dr.maximum(c, 0.0), 0.0, 1.0))
 
-    def _node(self, j, gv):
-        """(weight, cos g, sin g) of node j on the visible arc [-gv, gv]."""
-        g = gv * (-1.0 + (2.0 * self.Float(j) + 1.0) * self._p["inv_n"])
-        sg, cg = dr.sincos(g)
+    def _shift(self, wi):
+        """The lattice's rotation: None (the fixed lattice) or, with ``stochastic``, 1 + 2 max_order
+        uniforms hashed from w_i's bits (the node offset, then one per facet dimension)."""
+        if not self.stochastic:
+            return None
+        UInt32 = self.mod.UInt32
+        F32 = self.mod.Float32
+        key = UInt32(0x2545F491)
+        for c, k in zip(wi, (0x9E3779B1, 0x85EBCA77, 0xC2B2AE3D)):
+            key = _mix(key ^ (dr.reinterpret_array(UInt32, F32(c)) * k))
+        return [self.Float(_mix(key + UInt32(0x27D4EB2F * (d + 1) & 0xFFFFFFFF)) >> 8) * (1.0 / (1 << 24))
+                for d in range(1 + 2 * self.max_order)]
+
+    def _node(self, j, gv, shift):
+        """(weight, cos g, sin g) of node j of the TT+ rule, the midpoint rule in g over the visible
+        arc [-g_v, g_v] (rotated by the shift's first uniform), weight (1/2) cos g dg = (1/2) dh."""
+        u = (self.Float(j) + 0.5) * self._p["inv_n"]
+        if shift is not None:
+            u = u + shift[0]
+            u = u - dr.floor(u)
+        sg, cg = dr.sincos(gv * (2.0 * u - 1.0))
         return cg * gv * self._p["inv_n"], cg, sg
 
-    def _lattice(self, j, d):
-        """Uniform d of node j: the radical inverse of j in the d-th prime base (with gamma_j =
-        (j + 1/2) / N these are the nodes of a Hammersley point set)."""
-        return radical_inverse(j, PRIMES[d], self._digits[d], self.Float)
+    def _lattice(self, j, d, shift):
+        """Uniform d of node j's internal facets (the table's radical inverse, rotated by the shift)."""
+        u = dr.gather(self.Float, self._lattice_table, j * (2 * self.max_order) + d)
+        if shift is None:
+            return u
+        u = u + shift[1 + d]
+        return dr.minimum(u - dr.floor(u), _ONE_MINUS)
 
-    def _paths(self, j, st_i, ct_i, gv):
+    def _paths(self, j, st_i, ct_i, gv, shift):
         """(node weight, [_Path per order 0 ... max_order]) of node j for w_i = (st_i, ct_i, 0)."""
         beta, dist, eta = self._p["beta"], self.fiber.microfacets, self._p["eta"]
         sa, ca = self._p["sin_a"], self._p["cos_a"]
-        w, cg, sg = self._node(j, gv)
+        w, cg, sg = self._node(j, gv, shift)
         zero = 0.0 * st_i
         wi = (st_i, ct_i, zero)
         frame = shading_frame(cg, sg, sa, ca, inside=False)
@@ -247,7 +355,7 @@ class Huang2022(FiberModel):
         one = dr.select(cos_in > 0.0, 1.0 + zero, 0.0)
         paths = [_Path(wi, frame, cg, sg, False, one, zero)]
         # entry refraction through a lattice facet
-        m = sample_facet(frame, self._lattice(j, 0), self._lattice(j, 1), beta, dist)
+        m = sample_facet(frame, self._lattice(j, 0, shift), self._lattice(j, 1, shift), beta, dist)
         c = dot(wi, m)
         T = one * facet_weight(c, cos_in, dot(m, frame[0]), beta, dist) * self._compensation(cos_in, False)
         d, ok = refract(wi, m, 1.0 / eta)
@@ -266,13 +374,14 @@ class Huang2022(FiberModel):
             i = (-d[0], -d[1], -d[2])
             cos_in = dot(i, frame[0])
             T = dr.select(cos_in > 0.0, T, 0.0)
-            paths.append(_Path(i, frame, py, pz, True, T, L))
+            g1 = smith_g1(cos_in, beta, dist)
+            paths.append(_Path(i, frame, py, pz, True, T, L, g1))
             if p == self.max_order:
                 break
             # internal reflection through a lattice facet
-            m = sample_facet(frame, self._lattice(j, 2 * p), self._lattice(j, 2 * p + 1), beta, dist)
+            m = sample_facet(frame, self._lattice(j, 2 * p, shift), self._lattice(j, 2 * p + 1, shift), beta, dist)
             c = dot(i, m)
-            T = T * facet_weight(c, cos_in, dot(m, frame[0]), beta, dist) * self._compensation(cos_in, True)
+            T = T * facet_weight(c, cos_in, dot(m, frame[0]), beta, dist, g1) * self._compensation(cos_in, True)
             d = reflect(i, m)
             cos_on = dot(d, frame[0])
             T = surface_event(T, c, 1.0 / eta, cos_on, beta, dist)
@@ -280,9 +389,9 @@ class Huang2022(FiberModel):
         return w, paths
 
     # -- the last event: density of w_o and of the sampler's draw ----------------------------------------
-    def _last(self, path: _Path, wo):
+    def _last(self, path: _Path, wo, want_pdf: bool):
         """(f, q): the photon's density per solid angle of leaving into w_o at the path's last
-        interface (f) and the density of the sampler's draw of w_o there (q)."""
+        interface (f) and the density of the sampler's draw of w_o there (q; None unless wanted)."""
         beta, dist, eta = self._p["beta"], self.fiber.microfacets, self._p["eta"]
         ns = path.frame[0]
         i = path.i
@@ -290,14 +399,15 @@ class Huang2022(FiberModel):
         cos_on = dot(wo, ns)
         out = wo[1] * path.cg + wo[2] * path.sg > 0.0
         if not path.inside:                      # R: reflection at the entry
-            m = half_vector_reflection(i, wo)
-            c = dot(i, m)
-            cos_m = dot(m, ns)
-            jac = jacobian_reflection(wo, m)
+            h = half_vector_reflection(i, wo)
+            c = dot(i, h)
+            cos_m = dot(h, ns)
+            jac = jacobian_reflection(wo, h)
             ok = (c > 0.0) & (cos_m > 0.0)
             fr = fresnel_dielectric(c, eta)
             dens = scattered_density(cos_in, dr.maximum(cos_on, 0.0), c, cos_m, beta, dist, fr, jac)
             dens = dr.select(ok & (cos_on > 0.0) & out, dens, 0.0)
+            q = visible_density(cos_in, c, cos_m, beta, dist) * jac if want_pdf else None
         else:                                    # exit refraction
             m = half_vector_refraction(i, wo, eta, 1.0)
             c = dot(i, m)
@@ -305,109 +415,133 @@ class Huang2022(FiberModel):
             jac = jacobian_refraction(i, wo, m, eta, 1.0)
             ok = (c > 0.0) & (dot(wo, m) < 0.0) & (cos_m > 0.0)
             tr = 1.0 - fresnel_dielectric(c, 1.0 / eta)
-            dens = scattered_density(cos_in, dr.maximum(-cos_on, 0.0), c, cos_m, beta, dist, tr, jac)
+            dens = scattered_density(cos_in, dr.maximum(-cos_on, 0.0), c, cos_m, beta, dist, tr, jac, path.g1)
             dens = dr.select(ok & (cos_on < 0.0) & out, dens, 0.0)
+            q = None
+            if want_pdf:
+                # the draw refracts through its visible facet m, or reflects where m totally reflects
+                h = half_vector_reflection(i, wo)
+                c_h = dot(i, h)
+                trapped = 1.0 + eta * eta * (c_h * c_h - 1.0) < 0.0
+                q = (dr.select(ok, visible_density(cos_in, c, cos_m, beta, dist, path.g1) * jac, 0.0)
+                     + dr.select(trapped, visible_density(cos_in, c_h, dot(h, ns), beta, dist, path.g1)
+                                 * jacobian_reflection(wo, h), 0.0))
         dens = dens * self._compensation(cos_in, path.inside)
-        # the sampler's draw: m ~ D(m)|m.n_s|, then reflection (R), or refraction with reflection
-        # where the facet lets no light out (i.m <= 0 or total internal reflection); reflection about
-        # m or -m gives the same direction, so the reflection term counts the half vector either way
-        h = half_vector_reflection(i, wo)
-        cos_h = dot(h, ns)
-        q = ndf(dr.abs(cos_h), beta, dist) * dr.abs(cos_h) * jacobian_reflection(wo, h)
-        if path.inside:
-            c_h = dot(i, h)
-            trapped = (cos_h < 0.0) | (1.0 + eta * eta * (c_h * c_h - 1.0) < 0.0)
-            q = dr.select(trapped, q, 0.0) + dr.select(ok, ndf(cos_m, beta, dist) * cos_m * jac, 0.0)
         return dens, q
 
     def _draw_last(self, path: _Path, u1, u2):
-        """The sampler's direction at the path's last interface: the facet m ~ D(m)|m.n_s| reflects
-        (R; inside where it lets no light out) or refracts the path out."""
-        m = sample_facet(path.frame, u1, u2, self._p["beta"], self.fiber.microfacets)
+        """The sampler's direction at the path's last interface: a facet m visible from i
+        (microfacets.sample_visible) reflects (R) or refracts the path out (reflecting where m
+        totally reflects)."""
+        m = sample_visible_facet(path.frame, path.i, u1, u2, self._p["beta"], self.fiber.microfacets)
         o_r = reflect(path.i, m)
         if not path.inside:
             return o_r
         o_t, ok = refract(path.i, m, self._p["eta"])
         return tuple(dr.select(ok, o_t[k], o_r[k]) for k in range(3))
 
-    # -- loops over the nodes ------------------------------------------------------------------------------
+    # -- the sums: R about its specular point, TT and above over the nodes ---------------------------------
     def _channels(self, T, L):
         """T exp(-mu_a L) per channel."""
         return [T if mu == 0.0 else T * dr.exp(-op * L) for mu, op in zip(self.fiber.mu_a, self._p["mu"])]
 
-    def _accumulate(self, st_i, ct_i, wo, want_pdf: bool):
-        """({lobe: [S per channel]}, pdf or None) at w_i = (st_i, ct_i, 0) and w_o (both rotated to phi_i = 0)."""
+    def _reflection(self, st_i, ct_i, gv, wo, want_pdf: bool):
+        """(R per channel, the R draw's density or None): S_R = int (1/2) cos g f_R(w_o | g) dg over the
+        visible arc, by r_nodes midpoints in t of g = g* + s tan t, with g* the point whose shading
+        normal is nearest R's half vector and s the lobe's width in g, beta (c0^3 / (cos a rho))^(1/2)
+        (c0 the largest h.n_s, rho = |h_yz|): where D(h.n_s) falls by 1/e. The nodes gather
+        where the lobe is and the map's Cauchy tails cover GGX's; the half vector, Fresnel factor and
+        Jacobian do not depend on g. The draw's density (h uniform over the arc, a visible facet)
+        is the same integral of (1 / (2 sin g_v)) cos g D_i(h) J."""
+        F = self.Float
+        beta, dist, eta = self._p["beta"], self.fiber.microfacets, self._p["eta"]
+        sa, ca = self._p["sin_a"], self._p["cos_a"]
+        zero = 0.0 * st_i
+        wi = (st_i + zero, ct_i + zero, zero)
+        h = half_vector_reflection(wi, wo)
+        c = dot(wi, h)
+        jac = jacobian_reflection(wo, h)
+        fr = fresnel_dielectric(c, eta)
+        rho = dr.sqrt(dr.maximum(h[1] * h[1] + h[2] * h[2], 0.0))
+        g_star = dr.atan2(h[2], h[1])
+        c0 = dr.maximum(h[0] * sa + ca * rho, 1e-3)
+        s = dr.clip(beta * dr.sqrt(c0 * c0 * c0 / dr.maximum(ca * rho, 1e-3)), _R_SCALE_MIN, 2.0)
+        t_lo = dr.atan((-gv - g_star) / s)
+        dt = (dr.atan((gv - g_star) / s) - t_lo) * self._p["inv_r_n"]
+        norm = 0.5 / dr.maximum(dr.sin(gv), TINY_DENOMINATOR)
+        n_mu = len(self.fiber.mu_a)
+        n = max(dr.width(st_i), dr.width(wo[0]))
+
+        def body(k, S, q):
+            x = dr.tan(t_lo + (F(k) + 0.5) * dt)
+            g = g_star + s * x
+            sg, cg = dr.sincos(g)
+            weight = dt * s * (1.0 + x * x) * cg
+            ns = (sa + zero, ca * cg, ca * sg)
+            cos_in = dot(wi, ns)
+            cos_on = dot(wo, ns)
+            cos_m = dot(h, ns)
+            facing = (cos_in > 0.0) & (cg > 0.0)
+            g1 = smith_g1(cos_in, beta, dist)
+            dens = scattered_density(cos_in, dr.maximum(cos_on, 0.0), c, cos_m, beta, dist, fr, jac, g1)
+            dens = dr.select(facing & (c > 0.0) & (cos_m > 0.0) & (cos_on > 0.0)
+                             & (wo[1] * cg + wo[2] * sg > 0.0), dens, 0.0)
+            S = S + 0.5 * weight * dens * self._compensation(cos_in, False)
+            if want_pdf:
+                q = q + dr.select(facing, weight * visible_density(cos_in, c, cos_m, beta, dist, g1), 0.0)
+            return k + 1, S, q
+
+        _, S, q = dr.while_loop((dr.zeros(self.mod.UInt32, n), dr.zeros(F, n), dr.zeros(F, n)),
+                                lambda k, S, q: k < self._p["r_n"], body, label="fiberlab.huang2022.r")
+        return [S] * n_mu, (q * norm * jac if want_pdf else None)
+
+    def _transmission(self, st_i, ct_i, gv, wo, shift, want_pdf: bool):
+        """({lobe: [S per channel]} of TT and above, the T draw's density or None): S_p = sum_j w_j
+        T_jp f_jp(w_o) over the nodes; the draw's density sum_j (1/N) sum_p P(p|j) q_jp(w_o) with
+        P(p|j) = T_jp / sum_q T_jq (channel means)."""
         F, UInt32 = self.Float, self.mod.UInt32
-        n = dr.width(st_i) if dr.width(st_i) > 1 else dr.width(wo[0])
-        gv = self._visible_half_arc(st_i, ct_i)
-        lobes = self.lobe_names
+        n = max(dr.width(st_i), dr.width(wo[0]))
+        lobes = [lobe for lobe in self.lobe_names if lobe != LOBES[0]]
         n_mu = len(self.fiber.mu_a)
         n_acc = len(lobes) * n_mu
-        state = (dr.zeros(UInt32, n),) + tuple(dr.zeros(F, n) for _ in range(n_acc + 2))
-
-        def cond(j, *acc):
-            return j < self._p["n"]
+        state = (dr.zeros(UInt32, n),) + tuple(dr.zeros(F, n) for _ in range(n_acc + 1))
 
         def body(j, *acc):
             acc = list(acc)
-            w, paths = self._paths(j, st_i, ct_i, gv)
-            for p, path in enumerate(paths):
-                dens, q = self._last(path, wo)
+            w, paths = self._paths(j, st_i, ct_i, gv, shift)
+            tbar, qs = [], []
+            for p, path in enumerate(paths[1:], start=1):
+                dens, q = self._last(path, wo, want_pdf)
                 b = lobes.index(_bucket(p))
                 chans = self._channels(path.T, path.L)
                 for c in range(n_mu):
                     acc[b * n_mu + c] = acc[b * n_mu + c] + w * chans[c] * dens
                 if want_pdf:
-                    pw = w * sum(chans) * (1.0 / n_mu)
-                    acc[n_acc] = acc[n_acc] + pw * q
-                    acc[n_acc + 1] = acc[n_acc + 1] + pw
+                    tbar.append(sum(chans))
+                    qs.append(q)
+            if want_pdf:
+                tot = sum(tbar)
+                mix = sum(t * q for t, q in zip(tbar, qs))
+                acc[n_acc] = acc[n_acc] + dr.select(tot > 0.0, mix / dr.maximum(tot, TINY_DENOMINATOR), 0.0)
             return (j + 1,) + tuple(acc)
 
-        out = dr.while_loop(state, cond, body, label="fiberlab.huang2022")
+        out = dr.while_loop(state, lambda j, *acc: j < self._p["n"], body, label="fiberlab.huang2022.t")
         acc = out[1:]
         S = {lobe: [acc[b * n_mu + c] for c in range(n_mu)] for b, lobe in enumerate(lobes)}
+        return S, (acc[n_acc] * self._p["inv_n"] if want_pdf else None)
+
+    def _accumulate(self, st_i, ct_i, wo, shift, want_pdf: bool):
+        """({lobe: [S per channel]}, pdf or None) at w_i = (st_i, ct_i, 0) and w_o (both rotated to
+        phi_i = 0): pdf = c_R q_R + (1 - c_R) q_T, c_R the sampler's R share."""
+        gv = self._visible_half_arc(st_i, ct_i)
+        R, q_r = self._reflection(st_i, ct_i, gv, wo, want_pdf)
+        S, q_t = self._transmission(st_i, ct_i, gv, wo, shift, want_pdf)
+        S = {LOBES[0]: R, **S}
         pdf = None
         if want_pdf:
-            tot = acc[n_acc + 1]
-            pdf = dr.select(tot > 0.0, acc[n_acc] / dr.maximum(tot, TINY_DENOMINATOR), 0.0)
+            c_r = self._r_share(st_i)
+            pdf = c_r * q_r + (1.0 - c_r) * q_t
         return S, pdf
-
-    def _select(self, st_i, ct_i, u):
-        """(node index, order) drawn with probability P_jp = w_j T_jp / sum (channel mean), and the total."""
-        F, UInt32, Bool = self.Float, self.mod.UInt32, self.mod.Bool
-        n = dr.width(u)
-        gv = self._visible_half_arc(st_i, ct_i)
-        n_mu = len(self.fiber.mu_a)
-
-        def weights(j):
-            w, paths = self._paths(j, st_i, ct_i, gv)
-            return [w * sum(self._channels(pa.T, pa.L)) * (1.0 / n_mu) for pa in paths]
-
-        def body_total(j, tot):
-            return j + 1, tot + sum(weights(j))
-
-        _, total = dr.while_loop((dr.zeros(UInt32, n), dr.zeros(F, n)), lambda j, tot: j < self._p["n"],
-                                 body_total, label="fiberlab.huang2022.total")
-        target = u * total
-
-        def body_find(j, cum, sel_j, sel_p, found, last_j, last_p):
-            for p, pw in enumerate(weights(j)):
-                new = cum + pw
-                hit = ~found & (new > target) & (pw > 0.0)
-                sel_j = dr.select(hit, j, sel_j)
-                sel_p = dr.select(hit, UInt32(p), sel_p)
-                found = found | hit
-                pos = pw > 0.0
-                last_j = dr.select(pos, j, last_j)
-                last_p = dr.select(pos, UInt32(p), last_p)
-                cum = new
-            return j + 1, cum, sel_j, sel_p, found, last_j, last_p
-
-        z = dr.zeros(UInt32, n)
-        state = (dr.zeros(UInt32, n), dr.zeros(F, n), z, z, dr.zeros(Bool, n), z, z)
-        _, _, sel_j, sel_p, found, last_j, last_p = dr.while_loop(
-            state, lambda j, *s: j < self._p["n"], body_find, label="fiberlab.huang2022.find")
-        return dr.select(found, sel_j, last_j), dr.select(found, sel_p, last_p), total
 
     # -- the suite's image: each node's last event integrated over the bins ---------------------------
     def image_bins(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
@@ -433,7 +567,7 @@ class Huang2022(FiberModel):
         # the paths up to their last interface, once per node
         st_i, ct_i = F(math.sin(theta_i)), F(math.cos(theta_i))
         gv = self._visible_half_arc(st_i, ct_i)
-        w, paths = self._paths(dr.arange(UInt32, n_nodes), st_i, ct_i, gv)
+        w, paths = self._paths(dr.arange(UInt32, n_nodes), st_i, ct_i, gv, self._shift((st_i, ct_i, F(0.0))))
         # every lane one (node, facet cell): stratified facet uniforms, shifted per node by the R2
         # sequence so that the nodes' facet sets do not repeat one another
         lane = dr.arange(UInt32, n_nodes * per_node)
@@ -505,7 +639,7 @@ class Huang2022(FiberModel):
     def lobes(self, theta_i, theta_o, phi):
         st_i, ct_i = dr.sincos(theta_i)
         wo = direction(theta_o, phi)
-        S, _ = self._accumulate(st_i, ct_i, wo, want_pdf=False)
+        S, _ = self._accumulate(st_i, ct_i, wo, self._shift((st_i, ct_i, 0.0 * st_i)), want_pdf=False)
         return S
 
     def _rotated(self, wi, wo):
@@ -524,13 +658,13 @@ class Huang2022(FiberModel):
     @public_call
     def eval(self, wi, wo):
         st_i, ct_i, wo_r, _, _ = self._rotated(wi, wo)
-        S, _ = self._accumulate(st_i, ct_i, wo_r, want_pdf=False)
+        S, _ = self._accumulate(st_i, ct_i, wo_r, self._shift(wi), want_pdf=False)
         return _sum(S)
 
     @public_call
     def eval_and_pdf(self, wi, wo):
         st_i, ct_i, wo_r, _, _ = self._rotated(wi, wo)
-        S, pdf = self._accumulate(st_i, ct_i, wo_r, want_pdf=True)
+        S, pdf = self._accumulate(st_i, ct_i, wo_r, self._shift(wi), want_pdf=True)
         return _sum(S), pdf
 
     @public_call
@@ -539,22 +673,45 @@ class Huang2022(FiberModel):
 
     @public_call
     def sample(self, wi, u):
-        F = self.Float
+        """O(1) in the node count: u0 picks R (probability c_R) or the rest and, rescaled, R's offset
+        h uniform over the visible arc, or a node j uniformly and then an order p >= 1 with
+        probability T_jp / sum_q T_jq; u1, u2 draw the last facet visible from the path's direction
+        (module docstring, "Sampling")."""
+        F, UInt32 = self.Float, self.mod.UInt32
         if len(u) != self.sample_dimensions:
             raise FiberlabError(f"huang2022 samples with {self.sample_dimensions} uniforms, got {len(u)}")
         u = [F(x) for x in u]
         st_i, ct_i, _, cp, sp = self._rotated(wi, None)
         n = max(dr.width(u[0]), dr.width(st_i))
         st_i, ct_i = st_i + dr.zeros(F, n), ct_i + dr.zeros(F, n)
-        j, p_sel, total = self._select(st_i, ct_i, u[0])
         gv = self._visible_half_arc(st_i, ct_i)
-        _, paths = self._paths(j, st_i, ct_i, gv)
-        o = [dr.zeros(F, n) for _ in range(3)]
-        for p, path in enumerate(paths):
+        sv = dr.sin(gv)
+        c_r = self._r_share(st_i)
+        pick_r = u[0] < c_r
+        v = dr.minimum(dr.select(pick_r, u[0] / c_r, (u[0] - c_r) / (1.0 - c_r)), _ONE_MINUS)
+        # R: the entry point h uniform over the arc, a visible facet there
+        sg = (2.0 * v - 1.0) * sv
+        cg = dr.sqrt(dr.maximum(1.0 - sg * sg, 0.0))
+        wi_r = (st_i, ct_i, 0.0 * st_i)
+        frame = shading_frame(cg, sg, self._p["sin_a"], self._p["cos_a"], inside=False)
+        o_r = self._draw_last(_Path(wi_r, frame, cg, sg, False, None, None), u[1], u[2])
+        # the rest: node j, then the order by its throughput
+        x = v * self.n_nodes
+        j = dr.minimum(UInt32(x), self.n_nodes - 1)
+        target = dr.clip(x - F(j), 0.0, 1.0)
+        _, paths = self._paths(j, st_i, ct_i, gv, self._shift(wi))
+        tbar = [sum(self._channels(path.T, path.L)) for path in paths[1:]]
+        tot = sum(tbar)
+        target = target * tot
+        o = list(o_r)
+        cum, found = 0.0 * tot, pick_r
+        for path, t in zip(paths[1:], tbar):
+            cum = cum + t
+            hit = ~found & ((cum > target) | (cum >= tot)) & (t > 0.0)
             op = self._draw_last(path, u[1], u[2])
-            chosen = p_sel == p
-            o = [dr.select(chosen, op[k], o[k]) for k in range(3)]
-        valid = total > 0.0
+            o = [dr.select(hit, op[k], o[k]) for k in range(3)]
+            found = found | hit
+        valid = found & (sv > 0.0)
         # back to the caller's frame (rotation by +phi_i about the axis)
         wo = (o[0], cp * o[1] - sp * o[2], sp * o[1] + cp * o[2])
         S, pdf = self.eval_and_pdf(wi, wo)
