@@ -65,6 +65,9 @@ DEFAULT_MAX_DEPTH = 64
 DEFAULT_STRANDS = {"straight": 2000, "wavy": 2000, "curly": 2000, "ball": 3000}
 #: the model Mitsuba renders with its own ``hair`` BSDF
 HAIR_MODEL = "chiang2016"
+#: options a render gives a model unless the caller sets them: huang2022 estimates TT and above on
+#: its rotated 16-node lattice (unbiased, ~15x cheaper than the fixed 256-node one; docs/huang2022.md)
+RENDER_OPTIONS = {"huang2022": {"stochastic": True}}
 # Samples traced per mi.render call: bounds the wavefront (memory ~ a few hundred bytes per lane)
 # and sets how often the progress bar moves.
 _PASS_SAMPLES = 1 << 19
@@ -109,7 +112,8 @@ def ensure_plugins() -> None:
 
 def bsdf_dict(model: str, material: HairMaterial | None = None, options: dict | None = None) -> dict:
     """The Mitsuba BSDF dict of ``model`` with ``material`` and the model's ``options`` (its
-    declared plugin options, checked; e.g. ``{"widths": "printed"}`` for nonsep).
+    declared plugin options, checked; e.g. ``{"widths": "printed"}`` for nonsep; a render's
+    defaults: :data:`RENDER_OPTIONS`).
 
     ``chiang2016`` -> Mitsuba's ``hair``: eta as ``int_ior``, alpha as ``scale_tilt``, and its
     ``longitudinal_roughness`` / ``azimuthal_roughness`` (pbrt's beta_m, beta_n) derived from the
@@ -122,7 +126,8 @@ def bsdf_dict(model: str, material: HairMaterial | None = None, options: dict | 
     _check_model(model)
     cls = _models.model_class(model)
     declared = [o for o in cls.options if o.plugin or model == HAIR_MODEL]
-    opts = check_options(model, declared, dict(options or {}), applies=("model", "sample"))
+    opts = check_options(model, declared, {**RENDER_OPTIONS.get(model, {}), **dict(options or {})},
+                         applies=("model", "sample"))
     if m.microfacets != DISTRIBUTIONS[0] and not any(o.applies == "fiber" and o.name == "microfacets" for o in declared):
         raise FiberlabError(f"microfacets {m.microfacets!r}: {model} renders Beckmann fibers (the models that "
                             "take a distribution: " + ", ".join(n for n in render_models() if any(

@@ -142,10 +142,11 @@ EVAL_MATERIAL = dict(eta=1.55, beta=0.3, alpha_deg=2.0, sigma_a=(0.5447, 0.9061,
 #: and on this shared VM the best of 3 still moved a ratio by +-10 % between runs
 EVAL_REPEATS = 7
 EVAL_SLOW_PAIRS = 1 << 18      # pairs timed for the h-quadrature paths (~0.1-0.2 M evals/s)
-#: pairs / samples timed for huang2022 (a loop over 256+ quadrature nodes per call: ~10 k evals/s)
-HUANG_PAIRS = 1 << 14
-#: huang2022's render: the same scene at this size and spp, against hair rendered the same way
-HUANG_RENDER = dict(res=(32, 32), spp=1)
+#: pairs / samples timed for huang2022 on its fixed lattice (256 nodes for TT and above: ~0.2 M evals/s);
+#: its stochastic evaluation (16 rotated nodes) is timed on EVAL_SLOW_PAIRS
+HUANG_PAIRS = 1 << 16
+#: the narrow material of huang2022's second eval goal (beta 0.04, else EVAL_MATERIAL)
+HUANG_NARROW_BETA = 0.04
 
 
 def _print(out, line: str) -> None:
@@ -238,6 +239,8 @@ def bench_eval(rays: int, out, repeats: int = EVAL_REPEATS) -> dict:
             return k / t_fl, k / t_mi
 
         lossless = Fiber(eta=m["eta"], beta=m["beta"], alpha=deg(m["alpha_deg"]), mu_a=(0.0, 0.0, 0.0))
+        narrow = Fiber(eta=m["eta"], beta=HUANG_NARROW_BETA, alpha=deg(m["alpha_deg"]), mu_a=m["sigma_a"])
+        hair_narrow = mi.load_dict(hair_peer(dict(m, beta=HUANG_NARROW_BETA), m["sigma_a"]))
         cases = [
             ("nonsep (table)", models.get("nonsep", fib), n, hair, ""),
             ("fiberlab2026", models.get("fiberlab2026", fib), n, hair, ""),
@@ -249,7 +252,12 @@ def bench_eval(rays: int, out, repeats: int = EVAL_REPEATS) -> dict:
             # no absorption: d'Eon's explicit orders run to P = 28 (Mitsuba: closed-form tail from p = 3)
             ("nonsep (table, sigma_a = 0)", models.get("nonsep", lossless), n, hair_bsdf((0.0, 0.0, 0.0)),
              " (sigma_a = 0)"),
-            ("huang2022", models.get("huang2022", fib), HUANG_PAIRS, hair, ""),
+            ("huang2022 (fixed lattice)", models.get("huang2022", fib), HUANG_PAIRS, hair, ""),
+            ("huang2022 (stochastic)", models.get("huang2022", fib, stochastic=True), EVAL_SLOW_PAIRS, hair, ""),
+            (f"huang2022 (stochastic, beta {HUANG_NARROW_BETA})", models.get("huang2022", narrow, stochastic=True),
+             EVAL_SLOW_PAIRS, hair_narrow, f" (beta {HUANG_NARROW_BETA})"),
+            (f"huang2022 (fixed lattice, beta {HUANG_NARROW_BETA})", models.get("huang2022", narrow), HUANG_PAIRS,
+             hair_narrow, f" (beta {HUANG_NARROW_BETA})"),
         ]
         results = {}
         for label, model, k, bsdf, peer in cases:
@@ -294,10 +302,11 @@ def bench_sample(rays: int, out, repeats: int = EVAL_REPEATS) -> dict:
         hair = mi.load_dict(hair_peer(m, m["sigma_a"]))
         ctx = mi.BSDFContext()
         results = {}
-        for name in ("nonsep", "fiberlab2026", "deon2011", "chiang2016", "huang2022"):
-            model = (models.get(name, fib, beta_m=m["beta"], beta_n=m["beta"]) if name == "chiang2016"
-                     else models.get(name, fib))
-            k = min(n, HUANG_PAIRS) if name == "huang2022" else n
+        cases = [(name, models.get(name, fib), n) for name in ("nonsep", "fiberlab2026", "deon2011")]
+        cases += [("chiang2016", models.get("chiang2016", fib, beta_m=m["beta"], beta_n=m["beta"]), n),
+                  ("huang2022 (fixed lattice)", models.get("huang2022", fib), min(n, HUANG_PAIRS)),
+                  ("huang2022 (stochastic)", models.get("huang2022", fib, stochastic=True), min(n, EVAL_SLOW_PAIRS))]
+        for name, model, k in cases:
             si = mi.SurfaceInteraction3f()
             si.wi = mi.Vector3f(np.stack([wi_np[1, :k], wi_np[0, :k], wi_np[2, :k]]))   # fiberlab (x, y, z) = Mitsuba (y, x, z)
             u1 = mi.Float(rng.random(k, dtype=np.float32))
@@ -430,8 +439,8 @@ def bench_render(rays: int, out, repeats: int = 1) -> dict:
     ``hair`` and fiberlab's ``fiberlab_deon2011`` and ``fiberlab_nonsep`` plugins (each skipped, with
     a note, when unavailable); ``rays`` is unused. Every model gets a 1-spp warm-up render (kernel
     compilation, the plugins' tables) and is then timed on the full render (best of ``repeats``);
-    the ratio is its time over ``hair``'s (goal for nonsep: <= 1.5). fiberlab_huang2022 is timed on a
-    small render (HUANG_RENDER) against ``hair`` rendered at the same size and spp."""
+    the ratio is its time over ``hair``'s (goals: nonsep <= 1.5, huang2022 <= 10; huang2022 renders
+    with a render's default, the stochastic lattice: render.scenes.RENDER_OPTIONS)."""
 
     from ..render import scenes
 
@@ -443,7 +452,8 @@ def bench_render(rays: int, out, repeats: int = 1) -> dict:
                 f"{scenes.DEFAULT_MAX_DEPTH}, {scenes.VARIANT}; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     results, t_hair = {}, None
     for model, label in (("chiang2016", "hair (Mitsuba)"), ("deon2011", "fiberlab_deon2011"),
-                         ("nonsep", "fiberlab_nonsep"), ("fiberlab2026", "fiberlab_fiberlab2026")):
+                         ("nonsep", "fiberlab_nonsep"), ("fiberlab2026", "fiberlab_fiberlab2026"),
+                         ("huang2022", "fiberlab_huang2022 (stochastic)")):
         t0 = time.perf_counter()
         scene = scenes.load_scene(cfg["scene"], model, cfg["light"], res=cfg["res"], hair=geometry)
         scenes.render(scene, 1, seed=1)
@@ -455,18 +465,6 @@ def bench_render(rays: int, out, repeats: int = 1) -> dict:
         results[model] = {"seconds": t, "warmup_seconds": warm, "samples_per_s": samples / t}
         _print(out, f"render  {label}: {t:.2f} s ({samples / t / 1e6:.3f} M camera samples/s; load + 1-spp "
                     f"warm-up {warm:.1f} s)   ratio {t / t_hair:.2f}")
-    # huang2022 loops over its quadrature nodes in every call: timed on a small render, against
-    # hair rendered at the same size and spp
-    small = HUANG_RENDER
-    times = {}
-    for model in ("chiang2016", "huang2022"):
-        scene = scenes.load_scene(cfg["scene"], model, cfg["light"], res=small["res"], hair=geometry)
-        scenes.render(scene, 1, seed=1)
-        times[model] = _best_of(lambda: scenes.render(scene, small["spp"], seed=2), repeats)
-    results["huang2022"] = {"seconds": times["huang2022"], "hair_seconds": times["chiang2016"], **small}
-    _print(out, f"render  fiberlab_huang2022 ({small['res'][0]}x{small['res'][1]}, {small['spp']} spp): "
-                f"{times['huang2022']:.2f} s   hair (same size and spp): {times['chiang2016']:.3f} s   "
-                f"ratio {times['huang2022'] / times['chiang2016']:.1f}")
     return results
 
 
