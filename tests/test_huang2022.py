@@ -6,7 +6,7 @@
 * analytic limits: at small roughness and no tilt, R and TT energies are the smooth fiber's
   (1/2) int F dh and (1/2) int (1 - F)^2 dh; absorption leaves R alone and scales TT down;
 * the quadrature: R on its 24 nodes about the specular point equals a 4096-node midpoint rule in
-  gamma (written here from rough_interface's parts) at every roughness;
+  gamma at every roughness;
 * the suite's binned image (the last event integrated over the bins) is the point image's model;
 * white furnace: the lobe energies at mu_a = 0 sum to <= 1 + 1e-3 without energy compensation,
   and the compensation raises them (the facets' single-scattering loss put back);
@@ -186,38 +186,11 @@ def test_absorption_scales_transmission_only():
     assert math.exp(-0.25 * 2.2) < ratio < math.exp(-0.25 * 1.0), ratio
 
 
-def _r_midpoint(m, theta_i, wo, n=4096):
-    """S_R at w_i = (sin theta_i, cos theta_i, 0) by the n-point midpoint rule in gamma over the
-    visible arc, from rough_interface's parts (an independent quadrature of the model's integral)."""
-    import drjit as dr
-    from fiberlab.lobes.rough_interface import (dot, half_vector_reflection, jacobian_reflection,
-                                                scattered_density)
-
-    f = m.fiber
-    F64 = dr.llvm.Float64
-    st, ct = math.sin(theta_i), math.cos(theta_i)
-    sa, ca = math.sin(f.alpha), math.cos(f.alpha)
-    gv = math.acos(min(max(-math.tan(f.alpha) * st / ct, 0.0), 1.0))
-    k = wo[0].size
-    lane = dr.arange(dr.llvm.UInt32, k * n)
-    g = gv * (-1.0 + (2.0 * F64(lane % n) + 1.0) / n)
-    wo_l = tuple(dr.gather(F64, F64(c), lane // n) for c in wo)
-    sg, cg = dr.sincos(g)
-    wi = (st + 0.0 * g, ct + 0.0 * g, 0.0 * g)
-    ns = (sa + 0.0 * g, ca * cg, ca * sg)
-    h = half_vector_reflection(wi, wo_l)
-    c, cos_m, cos_in, cos_on = dot(wi, h), dot(h, ns), dot(wi, ns), dot(wo_l, ns)
-    dens = scattered_density(cos_in, dr.maximum(cos_on, 0.0), c, cos_m, f.beta, f.microfacets,
-                             fresnel_dielectric(c, f.eta), jacobian_reflection(wo_l, h))
-    ok = (cos_in > 0) & (cg > 0) & (c > 0) & (cos_m > 0) & (cos_on > 0) & (wo_l[1] * cg + wo_l[2] * sg > 0)
-    vals = dr.select(ok, 0.5 * cg * dens * (2.0 * gv / n), 0.0)
-    return np.asarray(dr.block_sum(vals, n), dtype=np.float64)
-
-
 @pytest.mark.parametrize("microfacets", ["beckmann", "ggx"])
 @pytest.mark.parametrize("beta", [0.3, 0.04, 0.005])
 def test_r_on_its_nodes_about_the_specular_point_is_the_converged_integral(microfacets, beta):
-    """R on its 24 nodes (g = g* + s tan t) against a 4096-node midpoint rule in gamma, on 2000 random
+    """R on its 24 nodes (g = g* + s tan t) against the 4096-node midpoint rule in gamma
+    (reflection_reference, the plain rule from rough_interface's parts), on 2000 random
     exit directions at theta_i 0.8, alpha -2 deg: relative L1 < 5e-3 at every roughness, where the
     midpoint rule on 16 nodes misses by > 0.05 at beta <= 0.04 (the negative control; docs/huang2022.md
     §4.1 measures both)."""
@@ -228,15 +201,13 @@ def test_r_on_its_nodes_about_the_specular_point_is_the_converged_integral(micro
     wo[0, :1000] = -math.sin(0.8) + 0.3 * (rng.random(1000) - 0.5)
     wo[1:, :1000] *= np.sqrt(np.maximum(1 - wo[0, :1000] ** 2, 0) / np.maximum((wo[1:, :1000] ** 2).sum(0), 1e-12))
     F = m.Float
-    wi = incident(m, 0.8)
     r = np.asarray(m.lobes(F(0.8), F(np.arcsin(np.clip(wo[0], -1, 1))), F(np.arctan2(wo[2], wo[1])))["R"][0])
-    ref = _r_midpoint(m, 0.8, wo)
-    coarse = _r_midpoint(m, 0.8, wo, n=16)
+    ref = m.reflection_reference(0.8, wo, nodes=4096)
+    coarse = m.reflection_reference(0.8, wo, nodes=16)
     err = np.abs(r - ref).sum() / ref.sum()
     assert err < 5e-3, err
     if beta <= 0.04:
         assert np.abs(coarse - ref).sum() / ref.sum() > 0.05
-    del wi
 
 
 def test_binned_image_is_the_point_image_with_the_last_event_integrated_over_the_bins():

@@ -495,6 +495,31 @@ class Huang2022(FiberModel):
                                 lambda k, S, q: k < self._p["r_n"], body, label="fiberlab.huang2022.r")
         return [S] * n_mu, (q * norm * jac if want_pdf else None)
 
+    def reflection_reference(self, theta_i: float, wo, nodes: int = 8192) -> np.ndarray:
+        """S_R (first channel; R does not absorb) at w_i = (sin theta_i, cos theta_i, 0) and the
+        directions ``wo`` (3, n) by the plain midpoint rule in g on ``nodes`` nodes over the visible
+        arc, float64: the converged reference that R's node map is measured against (tests,
+        scripts/huang2022_r_rule.py)."""
+        F64, UInt32 = self.mod.Float64, self.mod.UInt32
+        f = self.fiber
+        st, ct = math.sin(theta_i), math.cos(theta_i)
+        sa, ca = math.sin(f.alpha), math.cos(f.alpha)
+        gv = math.acos(min(max(-math.tan(f.alpha) * st / max(ct, 1e-300), 0.0), 1.0))
+        wo = np.asarray(wo, dtype=np.float64)
+        lane = dr.arange(UInt32, wo.shape[1] * nodes)
+        g = gv * (-1.0 + (2.0 * F64(lane % nodes) + 1.0) / nodes)
+        o = tuple(dr.gather(F64, F64(c), lane // nodes) for c in wo)
+        sg, cg = dr.sincos(g)
+        i = (st + 0.0 * g, ct + 0.0 * g, 0.0 * g)
+        ns = (sa + 0.0 * g, ca * cg, ca * sg)
+        h = half_vector_reflection(i, o)
+        c, cos_m, cos_in, cos_on = dot(i, h), dot(h, ns), dot(i, ns), dot(o, ns)
+        dens = scattered_density(cos_in, dr.maximum(cos_on, 0.0), c, cos_m, f.beta, f.microfacets,
+                                 fresnel_dielectric(c, f.eta), jacobian_reflection(o, h))
+        ok = (cos_in > 0) & (cg > 0) & (c > 0) & (cos_m > 0) & (cos_on > 0) & (o[1] * cg + o[2] * sg > 0)
+        vals = dr.select(ok, 0.5 * cg * dens * (2.0 * gv / nodes), 0.0)
+        return np.asarray(dr.block_sum(vals, nodes), dtype=np.float64)
+
     def _transmission(self, st_i, ct_i, gv, wo, shift, want_pdf: bool):
         """({lobe: [S per channel]} of TT and above, the T draw's density or None): S_p = sum_j w_j
         T_jp f_jp(w_o) over the nodes; the draw's density sum_j (1/N) sum_p P(p|j) q_jp(w_o) with
