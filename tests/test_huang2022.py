@@ -285,9 +285,9 @@ class _WithoutTrappedTerm(Huang2022):
     """huang2022 whose pdf forgets the draws that reflect off a facet that lets no light out (a
     wrong density for the same sampler)."""
 
-    def _last(self, path, wo, want_pdf):
-        dens, q = super()._last(path, wo, want_pdf)
-        if not path.inside or not want_pdf:
+    def _exit(self, path, wo, want_pdf):
+        dens, q = super()._exit(path, wo, want_pdf)
+        if not want_pdf:
             return dens, q
         from fiberlab.lobes.rough_interface import dot, half_vector_refraction, jacobian_refraction
         from fiberlab.microfacets import visible_density

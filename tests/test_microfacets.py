@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from fiberlab.errors import FiberlabError
-from fiberlab.microfacets import (DISTRIBUTIONS, check_distribution, ndf, sample_slope, sample_visible,
-                                  smith_g1, visible_density)
+from fiberlab.microfacets import (DISTRIBUTIONS, check_distribution, ndf, ndf_log_derivative, sample_slope,
+                                  sample_visible, smith_g1, visible_density)
 
 F64 = dr.llvm.Float64
 F32 = dr.llvm.Float
@@ -152,6 +152,22 @@ def test_visible_normals_have_the_visible_density(distribution, beta, theta_v):
         k = 1 / np.sqrt(1 + sx * sx + sy * sy)
         wrong = np.array([-sx * k, -sy * k, k])
         assert _visible_chi2(wrong, v, beta, distribution)[0] > 10 * limit
+
+
+@pytest.mark.parametrize("distribution", DISTRIBUTIONS)
+@pytest.mark.parametrize("beta", [0.02, 0.3, 0.9])
+def test_ndf_log_derivative_is_the_derivative_of_ln_d(distribution, beta):
+    """d ln D / d cos against a central difference of ln D (double precision) over cos in
+    [0.05, 0.999] where D is representable: relative error < 1e-6 (the difference's own ~h^2)."""
+    c = np.linspace(0.05, 0.999, 200)
+    h = 1e-6
+    lo, hi = np_of(ndf, c - h, beta, distribution), np_of(ndf, c + h, beta, distribution)
+    keep = lo > 1e-250
+    assert keep.sum() >= 20
+    c, lo, hi = c[keep], lo[keep], hi[keep]
+    num = (np.log(hi) - np.log(lo)) / (2 * h)
+    exact = np_of(ndf_log_derivative, c, beta, distribution)
+    np.testing.assert_allclose(exact, num, rtol=1e-6, atol=1e-6 * np.abs(num).max())
 
 
 def test_the_two_distributions_differ():

@@ -171,3 +171,14 @@ def visible_density(cos_v, v_dot_m, cos_m, beta, distribution: str = "beckmann",
     over m by Smith's normalisation."""
     g1 = smith_g1(cos_v, beta, distribution) if g1_v is None else g1_v
     return g1 * dr.maximum(v_dot_m, 0.0) * ndf(cos_m, beta, distribution) / dr.maximum(cos_v, TINY_DENOMINATOR)
+
+
+def ndf_log_derivative(cos_m, beta, distribution: str = "beckmann"):
+    """d ln D / d cos(theta_m) of :func:`ndf` (cos_m in (0, 1]): how fast D falls away from a normal,
+    for placing quadrature nodes with a lobe's width. Beckmann 2 / (beta^2 c^3) - 4 / c;
+    GGX 4 c (1 - beta^2) / (1 - c^2 (1 - beta^2)), which goes to 0 as c -> 0 (GGX's flat tail)."""
+    c = dr.clip(cos_m, 1e-6, 1.0)
+    b2 = beta * beta
+    if distribution == "ggx":
+        return 4.0 * c * (1.0 - b2) / dr.maximum(1.0 - c * c * (1.0 - b2), TINY_DENOMINATOR)
+    return 2.0 / (b2 * c * c * c) - 4.0 / c

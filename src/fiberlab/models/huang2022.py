@@ -74,7 +74,7 @@ from ..grid import LOBES, bin_index
 from ..lobes.rough_interface import (dot, facet_weight, half_vector_reflection, half_vector_refraction,
                                      jacobian_reflection, jacobian_refraction, reflect, refract, sample_facet,
                                      sample_visible_facet, scattered_density, shading_frame, surface_event)
-from ..microfacets import DISTRIBUTIONS, smith_g1, visible_density
+from ..microfacets import DISTRIBUTIONS, ndf_log_derivative, smith_g1, visible_density
 from ..optics import fresnel_dielectric
 from ..special import TINY_DENOMINATOR
 from ..jit_inputs import public_call
@@ -171,7 +171,7 @@ class Huang2022(FiberModel):
     """The microfacet fiber model of Huang, Hullin & Hanika 2022 (module docstring).
 
     Options: ``max_order`` (highest internal order evaluated, default 4), ``r_nodes`` (R's nodes,
-    16), ``spacing`` (TT+ node spacing in units of beta, 0.5), ``n_min``/``n_max`` (bounds of the TT+
+    24), ``spacing`` (TT+ node spacing in units of beta, 0.5), ``n_min``/``n_max`` (bounds of the TT+
     node count, 256 / 2048), ``stochastic`` / ``stochastic_nodes`` (False / 16),
     ``energy_compensation`` (False), ``dtype``, ``backend``.
     """
@@ -389,45 +389,34 @@ class Huang2022(FiberModel):
         return w, paths
 
     # -- the last event: density of w_o and of the sampler's draw ----------------------------------------
-    def _last(self, path: _Path, wo, want_pdf: bool):
-        """(f, q): the photon's density per solid angle of leaving into w_o at the path's last
-        interface (f) and the density of the sampler's draw of w_o there (q; None unless wanted)."""
+    def _exit(self, path: _Path, wo, want_pdf: bool):
+        """(f, q) of an internal path (p >= 1) at its last interface: the photon's density per solid
+        angle of refracting out into w_o (f) and the density of the sampler's draw of w_o there (q;
+        None unless wanted). R's are in :meth:`_reflection`."""
         beta, dist, eta = self._p["beta"], self.fiber.microfacets, self._p["eta"]
         ns = path.frame[0]
         i = path.i
         cos_in = dot(i, ns)
         cos_on = dot(wo, ns)
         out = wo[1] * path.cg + wo[2] * path.sg > 0.0
-        if not path.inside:                      # R: reflection at the entry
+        m = half_vector_refraction(i, wo, eta, 1.0)
+        c = dot(i, m)
+        cos_m = dot(m, ns)
+        jac = jacobian_refraction(i, wo, m, eta, 1.0)
+        ok = (c > 0.0) & (dot(wo, m) < 0.0) & (cos_m > 0.0)
+        tr = 1.0 - fresnel_dielectric(c, 1.0 / eta)
+        dens = scattered_density(cos_in, dr.maximum(-cos_on, 0.0), c, cos_m, beta, dist, tr, jac, path.g1)
+        dens = dr.select(ok & (cos_on < 0.0) & out, dens, 0.0)
+        q = None
+        if want_pdf:
+            # the draw refracts through its visible facet m, or reflects where m totally reflects
             h = half_vector_reflection(i, wo)
-            c = dot(i, h)
-            cos_m = dot(h, ns)
-            jac = jacobian_reflection(wo, h)
-            ok = (c > 0.0) & (cos_m > 0.0)
-            fr = fresnel_dielectric(c, eta)
-            dens = scattered_density(cos_in, dr.maximum(cos_on, 0.0), c, cos_m, beta, dist, fr, jac)
-            dens = dr.select(ok & (cos_on > 0.0) & out, dens, 0.0)
-            q = visible_density(cos_in, c, cos_m, beta, dist) * jac if want_pdf else None
-        else:                                    # exit refraction
-            m = half_vector_refraction(i, wo, eta, 1.0)
-            c = dot(i, m)
-            cos_m = dot(m, ns)
-            jac = jacobian_refraction(i, wo, m, eta, 1.0)
-            ok = (c > 0.0) & (dot(wo, m) < 0.0) & (cos_m > 0.0)
-            tr = 1.0 - fresnel_dielectric(c, 1.0 / eta)
-            dens = scattered_density(cos_in, dr.maximum(-cos_on, 0.0), c, cos_m, beta, dist, tr, jac, path.g1)
-            dens = dr.select(ok & (cos_on < 0.0) & out, dens, 0.0)
-            q = None
-            if want_pdf:
-                # the draw refracts through its visible facet m, or reflects where m totally reflects
-                h = half_vector_reflection(i, wo)
-                c_h = dot(i, h)
-                trapped = 1.0 + eta * eta * (c_h * c_h - 1.0) < 0.0
-                q = (dr.select(ok, visible_density(cos_in, c, cos_m, beta, dist, path.g1) * jac, 0.0)
-                     + dr.select(trapped, visible_density(cos_in, c_h, dot(h, ns), beta, dist, path.g1)
-                                 * jacobian_reflection(wo, h), 0.0))
-        dens = dens * self._compensation(cos_in, path.inside)
-        return dens, q
+            c_h = dot(i, h)
+            trapped = 1.0 + eta * eta * (c_h * c_h - 1.0) < 0.0
+            q = (dr.select(ok, visible_density(cos_in, c, cos_m, beta, dist, path.g1) * jac, 0.0)
+                 + dr.select(trapped, visible_density(cos_in, c_h, dot(h, ns), beta, dist, path.g1)
+                             * jacobian_reflection(wo, h), 0.0))
+        return dens * self._compensation(cos_in, True), q
 
     def _draw_last(self, path: _Path, u1, u2):
         """The sampler's direction at the path's last interface: a facet m visible from i
@@ -445,11 +434,26 @@ class Huang2022(FiberModel):
         """T exp(-mu_a L) per channel."""
         return [T if mu == 0.0 else T * dr.exp(-op * L) for mu, op in zip(self.fiber.mu_a, self._p["mu"])]
 
+    def _r_integrand(self, wi, wo, h, c, fr, jac, cg, sg, sa, ca, beta):
+        """R at the entry point (cos g, sin g): (f, facing, cos_in, cos_m, G1(w_i)) with f the
+        density of leaving into w_o there (zero where the point, the facet or w_o is on the wrong
+        side); h, c = w_i.h, fr and jac are R's half vector, Fresnel factor and Jacobian, which do
+        not depend on g. The one formula of R's integrand, for the node map and its reference."""
+        dist = self.fiber.microfacets
+        ns = (sa + 0.0 * cg, ca * cg, ca * sg)
+        cos_in, cos_on, cos_m = dot(wi, ns), dot(wo, ns), dot(h, ns)
+        facing = (cos_in > 0.0) & (cg > 0.0)
+        g1 = smith_g1(cos_in, beta, dist)
+        dens = scattered_density(cos_in, dr.maximum(cos_on, 0.0), c, cos_m, beta, dist, fr, jac, g1)
+        ok = facing & (c > 0.0) & (cos_m > 0.0) & (cos_on > 0.0) & (wo[1] * cg + wo[2] * sg > 0.0)
+        return dr.select(ok, dens, 0.0), facing, cos_in, cos_m, g1
+
     def _reflection(self, st_i, ct_i, gv, wo, want_pdf: bool):
         """(R per channel, the R draw's density or None): S_R = int (1/2) cos g f_R(w_o | g) dg over the
         visible arc, by r_nodes midpoints in t of g = g* + s tan t, with g* the point whose shading
-        normal is nearest R's half vector and s the lobe's width in g, beta (c0^3 / (cos a rho))^(1/2)
-        (c0 the largest h.n_s, rho = |h_yz|): where D(h.n_s) falls by 1/e. The nodes gather
+        normal is nearest R's half vector and s the lobe's width in g, (2 / (k cos a rho))^(1/2) (k =
+        d ln D / d cos at c0, the largest h.n_s; rho = |h_yz|): where D(h.n_s) falls by 1/e
+        (Beckmann: ~ beta (c0^3 / (cos a rho))^(1/2); GGX widens where c0 is small). The nodes gather
         where the lobe is and the map's Cauchy tails cover GGX's; the half vector, Fresnel factor and
         Jacobian do not depend on g. The draw's density (h uniform over the arc, a visible facet)
         is the same integral of (1 / (2 sin g_v)) cos g D_i(h) J."""
@@ -464,8 +468,11 @@ class Huang2022(FiberModel):
         fr = fresnel_dielectric(c, eta)
         rho = dr.sqrt(dr.maximum(h[1] * h[1] + h[2] * h[2], 0.0))
         g_star = dr.atan2(h[2], h[1])
+        # D(h.n_s(g)) ~ D(c0) exp(-k (c0 - h.n_s)) with h.n_s ~ c0 - cos a rho (g - g*)^2 / 2 near g*:
+        # it falls by 1/e at |g - g*| = (2 / (k cos a rho))^(1/2)
         c0 = dr.maximum(h[0] * sa + ca * rho, 1e-3)
-        s = dr.clip(beta * dr.sqrt(c0 * c0 * c0 / dr.maximum(ca * rho, 1e-3)), _R_SCALE_MIN, 2.0)
+        k = dr.maximum(ndf_log_derivative(c0, beta, dist), 1e-3)
+        s = dr.clip(dr.sqrt(2.0 / (k * dr.maximum(ca * rho, 1e-3))), _R_SCALE_MIN, 2.0)
         t_lo = dr.atan((-gv - g_star) / s)
         dt = (dr.atan((gv - g_star) / s) - t_lo) * self._p["inv_r_n"]
         norm = 0.5 / dr.maximum(dr.sin(gv), TINY_DENOMINATOR)
@@ -477,15 +484,7 @@ class Huang2022(FiberModel):
             g = g_star + s * x
             sg, cg = dr.sincos(g)
             weight = dt * s * (1.0 + x * x) * cg
-            ns = (sa + zero, ca * cg, ca * sg)
-            cos_in = dot(wi, ns)
-            cos_on = dot(wo, ns)
-            cos_m = dot(h, ns)
-            facing = (cos_in > 0.0) & (cg > 0.0)
-            g1 = smith_g1(cos_in, beta, dist)
-            dens = scattered_density(cos_in, dr.maximum(cos_on, 0.0), c, cos_m, beta, dist, fr, jac, g1)
-            dens = dr.select(facing & (c > 0.0) & (cos_m > 0.0) & (cos_on > 0.0)
-                             & (wo[1] * cg + wo[2] * sg > 0.0), dens, 0.0)
+            dens, facing, cos_in, cos_m, g1 = self._r_integrand(wi, wo, h, c, fr, jac, cg, sg, sa, ca, beta)
             S = S + 0.5 * weight * dens * self._compensation(cos_in, False)
             if want_pdf:
                 q = q + dr.select(facing, weight * visible_density(cos_in, c, cos_m, beta, dist, g1), 0.0)
@@ -511,13 +510,11 @@ class Huang2022(FiberModel):
         o = tuple(dr.gather(F64, F64(c), lane // nodes) for c in wo)
         sg, cg = dr.sincos(g)
         i = (st + 0.0 * g, ct + 0.0 * g, 0.0 * g)
-        ns = (sa + 0.0 * g, ca * cg, ca * sg)
         h = half_vector_reflection(i, o)
-        c, cos_m, cos_in, cos_on = dot(i, h), dot(h, ns), dot(i, ns), dot(o, ns)
-        dens = scattered_density(cos_in, dr.maximum(cos_on, 0.0), c, cos_m, f.beta, f.microfacets,
-                                 fresnel_dielectric(c, f.eta), jacobian_reflection(o, h))
-        ok = (cos_in > 0) & (cg > 0) & (c > 0) & (cos_m > 0) & (cos_on > 0) & (o[1] * cg + o[2] * sg > 0)
-        vals = dr.select(ok, 0.5 * cg * dens * (2.0 * gv / nodes), 0.0)
+        c = dot(i, h)
+        dens = self._r_integrand(i, o, h, c, fresnel_dielectric(c, f.eta), jacobian_reflection(o, h), cg, sg,
+                                 sa, ca, f.beta)[0]
+        vals = 0.5 * cg * dens * (2.0 * gv / nodes)
         return np.asarray(dr.block_sum(vals, nodes), dtype=np.float64)
 
     def _transmission(self, st_i, ct_i, gv, wo, shift, want_pdf: bool):
@@ -536,7 +533,7 @@ class Huang2022(FiberModel):
             w, paths = self._paths(j, st_i, ct_i, gv, shift)
             tbar, qs = [], []
             for p, path in enumerate(paths[1:], start=1):
-                dens, q = self._last(path, wo, want_pdf)
+                dens, q = self._exit(path, wo, want_pdf)
                 b = lobes.index(_bucket(p))
                 chans = self._channels(path.T, path.L)
                 for c in range(n_mu):

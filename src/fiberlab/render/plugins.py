@@ -445,9 +445,11 @@ class FiberBSDF(mi.BSDF):
             u = [u_h, u_p, u_g1, u_g2, u_m1, u_m2]
         wo, weight, pdf = m.sample(self._fiber(si.wi), u, **self.material.sample_kwargs())
         bs = dr.zeros(mi.BSDFSample3f)
-        bs.wo = mi.Vector3f(mi.Float(wo[1]), mi.Float(wo[0]), mi.Float(wo[2]))
         pdf = mi.Float(pdf)
         ok = active & (pdf > 0.0) & dr.isfinite(pdf)
+        # a draw without a sample (the model's NaN direction) leaves along the normal, weight and pdf 0:
+        # the renderer gets a finite ray it drops for its zero weight
+        bs.wo = dr.select(ok, mi.Vector3f(mi.Float(wo[1]), mi.Float(wo[0]), mi.Float(wo[2])), mi.Vector3f(0, 0, 1))
         bs.pdf = dr.select(ok, pdf, 0.0)
         bs.eta = 1.0
         bs.sampled_type = mi.UInt32(+mi.BSDFFlags.Glossy)
