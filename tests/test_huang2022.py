@@ -269,14 +269,18 @@ CHI2_FAST = {(0.04, 1.0, -2.0), (0.3, 0.3, 2.0)}
 
 
 @pytest.mark.parametrize("stochastic", [False, True], ids=["fixed", "stochastic"])
-@pytest.mark.parametrize("beta,theta_i,alpha", [
-    pytest.param(*c, marks=() if c in CHI2_FAST else pytest.mark.slow) for c in CHI2_GRID])
-def test_sample_density_is_pdf_over_the_grid(beta, theta_i, alpha, stochastic):
+@pytest.mark.parametrize("microfacets,beta,theta_i,alpha", [
+    pytest.param(d, *c, marks=() if c in CHI2_FAST and d == "beckmann" else pytest.mark.slow)
+    for d in ("beckmann", "ggx") for c in CHI2_GRID])
+def test_sample_density_is_pdf_over_the_grid(microfacets, beta, theta_i, alpha, stochastic):
     """Chi-square of the O(1) sampler against pdf at beta {0.04, 0.1, 0.3} x theta_i {0.3, 1} x
-    alpha {0, +-2 deg} (absorbing fiber, Beckmann; fast: two settings), on the fixed lattice and the
-    rotated one (16 nodes): 10^5 samples, 24 x 48 cells, Mitsuba's pooling."""
-    m = _model(beta=beta, alpha_deg=alpha, mu_a=(0.3,), stochastic=stochastic)
-    ok, p, d = chi2_check(m, theta_i, sample_count=100_000, res=(24, 48), seed=3, ires=24 if beta < 0.1 else 6)
+    alpha {0, +-2 deg}, both distributions (absorbing fiber; fast: two Beckmann settings), on the
+    fixed lattice and the rotated one (16 nodes): 10^5 samples, 24 x 48 cells, Mitsuba's pooling, at a
+    1 % significance for the family of the grid's 72 tests (Sidak: Mitsuba's test_count), so that an
+    exact sampler fails one of them in 100 runs, not one in 100 tests."""
+    m = _model(beta=beta, alpha_deg=alpha, mu_a=(0.3,), microfacets=microfacets, stochastic=stochastic)
+    ok, p, d = chi2_check(m, theta_i, sample_count=100_000, res=(24, 48), seed=3, ires=24 if beta < 0.1 else 12,
+                          test_count=4 * len(CHI2_GRID))
     assert ok, (p, d["messages"][-400:])
     assert abs(d["pdf_integral"] - (1 - d["nonfinite"])) < 5e-3, (d["pdf_integral"], d["nonfinite"])
 

@@ -107,8 +107,9 @@ def ndf(cos_m, beta, distribution: str = "beckmann"):
     return dr.select(c > 0.0, d, 0.0)
 
 
-#: Newton steps of the Beckmann visible-slope inversion (each also bisects its bracket): the CDF
-#: residual is below float32 rounding after 4-5 from the bracket's midpoint guess
+#: safeguarded Newton steps of the Beckmann visible-slope inversion: near grazing, where dC/db -> 0
+#: at the bracket's top, the steps fall back to bisection, and 8 left the slopes' distribution
+#: measurably off at theta_v 1.55 (a chi-square of 2^21 normals); 16 pass it
 _VISIBLE_NEWTON_STEPS = 16
 _SQRT_PI_INV = 0.5641895835477563
 #: largest float32 below 1: the upper end of erf's range the inversion may reach

@@ -66,7 +66,7 @@ DEFAULT_STRANDS = {"straight": 2000, "wavy": 2000, "curly": 2000, "ball": 3000}
 #: the model Mitsuba renders with its own ``hair`` BSDF
 HAIR_MODEL = "chiang2016"
 #: options a render gives a model unless the caller sets them: huang2022 estimates TT and above on
-#: its rotated 16-node lattice (unbiased, ~15x cheaper than the fixed 256-node one; docs/huang2022.md)
+#: its rotated 16-node lattice (unbiased, ~12x cheaper than the fixed 256-node one; docs/huang2022.md)
 RENDER_OPTIONS = {"huang2022": {"stochastic": True}}
 # Samples traced per mi.render call: bounds the wavefront (memory ~ a few hundred bytes per lane)
 # and sets how often the progress bar moves.
