@@ -306,10 +306,12 @@ class Huang2022(FiberModel):
         return 1.0 / e
 
     # -- geometry of one node ---------------------------------------------------------------------------
-    def _visible_half_arc(self, st_i, ct_i):
+    def _visible_half_arc(self, st_i, ct_i, tan_a=None):
         """Half-width of the arc of entry points whose macro and shading normals face w_i:
-        cos g > 0 and sin a sin t_i + cos a cos t_i cos g > 0."""
-        c = -self._p["tan_a"] * st_i / dr.maximum(ct_i, TINY_DENOMINATOR)
+        cos g > 0 and sin a sin t_i + cos a cos t_i cos g > 0 (``tan_a``: the model's, unless given,
+        e.g. in float64)."""
+        tan_a = self._p["tan_a"] if tan_a is None else tan_a
+        c = -tan_a * st_i / dr.maximum(ct_i, TINY_DENOMINATOR)
         return dr.acos(dr.clip(dr.maximum(c, 0.0), 0.0, 1.0))
 
     def _shift(self, wi):
@@ -503,7 +505,7 @@ class Huang2022(FiberModel):
         f = self.fiber
         st, ct = math.sin(theta_i), math.cos(theta_i)
         sa, ca = math.sin(f.alpha), math.cos(f.alpha)
-        gv = math.acos(min(max(-math.tan(f.alpha) * st / max(ct, 1e-300), 0.0), 1.0))
+        gv = self._visible_half_arc(F64(st), F64(ct), math.tan(f.alpha))
         wo = np.asarray(wo, dtype=np.float64)
         lane = dr.arange(UInt32, wo.shape[1] * nodes)
         g = gv * (-1.0 + (2.0 * F64(lane % nodes) + 1.0) / nodes)
