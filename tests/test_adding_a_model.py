@@ -52,6 +52,7 @@ def registered(user_dir):
     assert "wide_tt" in models.names() and ns["model"].tt_scale == 2.0
     yield ns["model"]
     sys.path.remove(str(user_dir))
+    models.unregister("wide_tt")      # later tests in this process (a suite store's models) must not see it
 
 
 def env_with(user_dir: Path) -> dict:

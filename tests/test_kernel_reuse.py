@@ -54,7 +54,14 @@ ALIGNMENTS = ((False, False, False), (True, True, True), (True, False, True))
 
 
 def kernel_hashes(model, call, seed: int = 0) -> list[set]:
-    """The hashes of the JIT kernels each of three calls launched, with fresh inputs each."""
+    """The hashes of the JIT kernels each of three calls launched, with fresh inputs each.
+
+    The process's caches are emptied first, so that call 1 builds every table it uses: a table
+    that an earlier test built, found by call 1 and evicted before call 2 (the caches keep a few
+    entries each) would be built by call 2 with kernels call 1 never launched — new to this test,
+    not to the process (the CI failure of fiberlab2026's image, in one test order of many)."""
+    fl.cache.clear()
+    dr.eval()                                                 # and nothing of earlier tests is pending
     rng = np.random.default_rng(seed)
     out = []
     for is_aligned in ALIGNMENTS:

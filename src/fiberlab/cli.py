@@ -118,14 +118,29 @@ def theta(value: float, name: str = "--theta-i") -> float:
     return check_theta(name.lstrip("-").replace("-", "_"), value)
 
 
-def fiber_from(eta: float, beta: float, alpha_deg: float, mu_a: str, microfacets: str = "beckmann"):
-    from .fiber import Fiber, deg
+def fiber_from(eta: float, beta: float, alpha_deg: float, mu_a: str, microfacets: str = "beckmann",
+               aspect: float = 1.0):
+    from .fiber import Fiber, check_aspect, deg
 
     finite(alpha_deg, "--alpha-deg")
     if abs(alpha_deg) >= 45:
         raise FiberlabError(f"--alpha-deg (scale tilt, degrees) must satisfy |alpha| < 45, got {alpha_deg:g}")
     return Fiber(eta=finite(eta, "--eta"), beta=finite(beta, "--beta"), alpha=deg(alpha_deg),
-                 mu_a=parse_floats(mu_a, "--mu-a"), microfacets=microfacets_option(microfacets))
+                 mu_a=parse_floats(mu_a, "--mu-a"), microfacets=microfacets_option(microfacets),
+                 aspect=check_aspect(aspect, "--aspect"))
+
+
+def phi_i_option(text: str):
+    """``--phi-i``: radians from the major axis, or "uniform"."""
+    from .fiber import check_phi_i
+
+    if text.strip().lower() == "uniform":
+        return "uniform"
+    try:
+        value = float(text)
+    except ValueError:
+        raise FiberlabError(f"--phi-i must be an angle in radians or 'uniform', got {text!r}") from None
+    return check_phi_i(value, "--phi-i")
 
 
 def microfacets_option(text: str) -> str:
@@ -202,6 +217,10 @@ def simulate(
     mu_a: str = typer.Option("0", "--mu-a", help="absorption per unit fiber radius, comma-separated list"),
     microfacets: str = typer.Option("beckmann", "--microfacets", help=MICROFACETS_HELP),
     theta_i: float = typer.Option(0.5, "--theta-i", help="incidence angle in radians, |theta_i| < pi/2"),
+    aspect: float = typer.Option(1.0, "--aspect", help="minor / major axis of the cross-section, 0 < aspect <= 1 "
+                                                        "(1 = round; docs/elliptical.md)"),
+    phi_i: str = typer.Option("0", "--phi-i", help="incident azimuth from the major axis in radians, or 'uniform' "
+                                                    "(a twisting fiber); a round fiber ignores it"),
     rays: str = typer.Option("1e7", help="number of paths, e.g. 1e7"),
     seed: int = typer.Option(0, help="random seed (the result is deterministic per seed)"),
     resolution: str = typer.Option("400x100", help="lat-long bins N_PHIxN_THETA"),
@@ -210,8 +229,10 @@ def simulate(
     png: Optional[Path] = typer.Option(None, help="also write the lat-long picture here (.png, .pdf, .svg)"),
     overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
 ):
-    """Ground-truth Monte Carlo simulation of a rough dielectric fiber (the paper's §2.1)."""
-    fib = fiber_from(eta, beta, alpha_deg, mu_a, microfacets)
+    """Ground-truth Monte Carlo simulation of a rough dielectric fiber (the paper's §2.1), round or
+    elliptical."""
+    fib = fiber_from(eta, beta, alpha_deg, mu_a, microfacets, aspect)
+    orientation = phi_i_option(phi_i)
     theta(theta_i)
     n = parse_count(rays, "--rays")
     res = parse_resolution(resolution)
@@ -222,7 +243,7 @@ def simulate(
     with progress_bar("simulate") as bar:
         task = bar.add_task("simulate", total=n)
         ds = simulator.simulate(fib, theta_i, rays=n, seed=seed, resolution=res, backend=backend,
-                                progress=callback(bar, task))
+                                progress=callback(bar, task), phi_i=orientation)
     e = ds["energy"].isel(mu_a=0)
     console.print(f"{ds.attrs['seconds']:.2f} s, {n / max(ds.attrs['seconds'], 1e-9) / 1e6:.1f} M paths/s")
     console.print("energy (μa=%g): " % float(ds.mu_a[0]) + "  ".join(f"{l}={float(e.sel(lobe=l)):.4f}" for l in ds.lobe.values)

@@ -100,6 +100,9 @@ class Fiber:
                ``alpha`` take degrees, as Mitsuba's ``hair`` ``scale_tilt`` does.)
     mu_a       absorption coefficient(s) per unit fiber radius: scalar, RGB or a list
     microfacets  the microfacet distribution of the surface: "beckmann" (the paper's) or "ggx"
+    aspect     minor / major axis of the cross-section, 0 < aspect <= 1: the ellipse
+               y^2 + z^2 / aspect^2 = 1 (major semi-axis 1 along +y, the unit of every length and
+               so of mu_a); 1 = the circle (docs/elliptical.md)
     =========  ==================================================================================
     """
 
@@ -108,6 +111,7 @@ class Fiber:
     alpha: float = 0.0
     mu_a: tuple[float, ...] = field(default=(0.0,))
     microfacets: str = DISTRIBUTIONS[0]
+    aspect: float = 1.0
 
     def __post_init__(self):
         eta = finite_number("eta", self.eta)
@@ -126,12 +130,44 @@ class Fiber:
         object.__setattr__(self, "alpha", alpha)
         object.__setattr__(self, "mu_a", as_mu_a(self.mu_a))
         object.__setattr__(self, "microfacets", check_distribution(self.microfacets))
+        object.__setattr__(self, "aspect", check_aspect(self.aspect))
+
+    @property
+    def is_round(self) -> bool:
+        """Whether the cross-section is the circle (aspect 1)."""
+        return self.aspect == 1.0
 
     def with_(self, **changes) -> "Fiber":
         """A copy with some parameters changed (validated again)."""
-        d = dict(eta=self.eta, beta=self.beta, alpha=self.alpha, mu_a=self.mu_a, microfacets=self.microfacets)
+        d = dict(eta=self.eta, beta=self.beta, alpha=self.alpha, mu_a=self.mu_a, microfacets=self.microfacets,
+                 aspect=self.aspect)
         d.update(changes)
         return Fiber(**d)
+
+
+#: the smallest aspect ratio a Fiber takes: flatter ellipses have curvature radii below 1e-4 of
+#: the major axis at the ends, where float32 chords lose all precision
+MIN_ASPECT = 0.05
+
+
+def check_aspect(aspect, name: str = "aspect") -> float:
+    """``aspect`` (minor / major axis of the cross-section) as a float in [MIN_ASPECT, 1]."""
+    a = finite_number(name, aspect)
+    if a <= 0 or a > 1:
+        raise FiberlabError(f"{name} (minor / major axis of the cross-section) must satisfy 0 < {name} <= 1, got {a:g}")
+    if a < MIN_ASPECT:
+        raise FiberlabError(f"{name} = {a:g} is flatter than this simulator supports (>= {MIN_ASPECT})")
+    return a
+
+
+def check_phi_i(phi_i, name: str = "phi_i"):
+    """The incident azimuth from the major axis (radians, finite), or "uniform" (the average over
+    a uniformly distributed orientation)."""
+    if isinstance(phi_i, str):
+        if phi_i.strip().lower() == "uniform":
+            return "uniform"
+        raise FiberlabError(f"{name} must be an angle in radians or \"uniform\", got {phi_i!r}")
+    return finite_number(name, phi_i)
 
 
 def check_theta(name: str, theta: float, open_interval: bool = True) -> float:

@@ -52,6 +52,9 @@ def title_of(ds: xr.Dataset, mu_a: float | None = None) -> str:
             parts.append(f"{label}={fmt.format(float(a[key]))}")
     if "alpha" in a:
         parts.append(f"α={math.degrees(float(a['alpha'])):.3g}°")
+    if float(a.get("aspect", 1.0)) != 1.0:
+        ph = a.get("phi_i", 0.0)
+        parts.append(f"aspect={float(a['aspect']):.3g}  φi=" + (str(ph) if isinstance(ph, str) else f"{float(ph):.3g}"))
     if mu_a is not None:
         parts.append(f"μa={mu_a:.3g}")
     return "  ".join(parts)

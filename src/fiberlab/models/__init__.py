@@ -22,7 +22,7 @@ import os
 from ..errors import FiberlabError
 from .options import Option, check_options
 
-__all__ = ["get", "names", "register", "model_class", "locate", "Option", "FiberModel", "ComposedModel",
+__all__ = ["get", "names", "register", "unregister", "model_class", "locate", "Option", "FiberModel", "ComposedModel",
            "ProductModel", "Lobe", "LongitudinalGeometry", "AzimuthalProfile"]
 
 #: name -> "module:Class" of every registered model (the built-in ones first)
@@ -33,6 +33,7 @@ _REGISTRY = {
     "huang2022": "fiberlab.models.huang2022:Huang2022",
     "fiberlab2026": "fiberlab.models.fiberlab2026:FiberLab2026",
 }
+_BUILT_IN = frozenset(_REGISTRY)
 #: the public bases and parts, imported on first use (they pull in Dr.Jit and xarray)
 _PUBLIC = {
     "FiberModel": "fiberlab.models.base",
@@ -141,3 +142,13 @@ def register(model, *, replace: bool = False) -> str:
     _REGISTRY[name] = path
     _CLASSES[name] = cls
     return name
+
+
+def unregister(name: str) -> None:
+    """Forget the model registered as ``name`` in this process (a built-in model stays)."""
+    if name in _BUILT_IN:
+        raise FiberlabError(f"unregister: {name!r} is a built-in model")
+    if name not in _REGISTRY:
+        raise _unknown(name)
+    del _REGISTRY[name]
+    _CLASSES.pop(name, None)

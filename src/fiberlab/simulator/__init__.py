@@ -15,7 +15,16 @@ returns an xarray Dataset:
 ``total_stderr``   (mu_a,)                     standard error of energy.sum("lobe") + loss
 =================  =========================  ====================================================
 
-attrs: eta, beta, alpha, microfacets, theta_i, rays, seed, version, seconds, backend, and the tracer's limits.
+attrs: eta, beta, alpha, microfacets, aspect, phi_i, theta_i, rays, seed, version, seconds, backend,
+and the tracer's limits.
+
+An elliptical fiber (``Fiber(aspect=...)``) is lit at the azimuth ``phi_i`` from its major axis:
+
+    sim = fiberlab.simulate(fiber.with_(aspect=0.7), theta_i=0.5, phi_i=math.pi / 4)
+
+``phi_i="uniform"`` averages over a uniformly distributed orientation (a twisting fiber); the
+image's phi is phi_o - phi_i either way, and S is normalised by the power the fiber intercepts
+(docs/elliptical.md). The circle has no orientation: its results do not depend on phi_i.
 
 Many incidences in one wavefront:
 
@@ -38,7 +47,7 @@ import xarray as xr
 
 from .. import backend as _backend
 from ..errors import FiberlabError
-from ..fiber import Fiber, as_mu_a, check_rays, distinct_mu_a, check_resolution, check_theta
+from ..fiber import Fiber, as_mu_a, check_phi_i, check_rays, distinct_mu_a, check_resolution, check_theta
 from ..grid import LOBES, LatLong
 from . import tracer
 from .tally import Tally
@@ -60,7 +69,7 @@ def _seed_state(seed: int) -> int:
 def simulate(fiber: Fiber, theta_i: float, rays: int = 10_000_000, seed: int = 0, *,
              mu_a: float | Iterable[float] | None = None, resolution: Sequence[int] = (400, 100),
              backend: str = "llvm", progress: Callable[[int, int], None] | None = None,
-             analog_absorption: bool = False) -> xr.Dataset:
+             analog_absorption: bool = False, phi_i: float | str = 0.0) -> xr.Dataset:
     """Trace ``rays`` paths through the rough fiber at incidence ``theta_i`` (radians).
 
     ``mu_a`` overrides ``fiber.mu_a``; every value is tallied from the same paths. ``resolution``
@@ -69,10 +78,14 @@ def simulate(fiber: Fiber, theta_i: float, rays: int = 10_000_000, seed: int = 0
 
     ``analog_absorption=True`` (one μ_a value only) absorbs photons by killing them instead of
     weighting by exp(-μ_a L); it is slower and noisier and exists to validate the reweighting.
+
+    ``phi_i`` (radians from the major axis, or "uniform") orients an elliptical fiber (module
+    docstring); a round one ignores it.
     """
     if not isinstance(fiber, Fiber):
         raise FiberlabError(f"expected a fiberlab.Fiber, got {type(fiber).__name__}")
     theta_i = check_theta("theta_i", theta_i)
+    phi_i = check_phi_i(phi_i)
     rays = check_rays(rays)
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise FiberlabError(f"seed must be a non-negative integer, got {seed!r}")
@@ -91,13 +104,14 @@ def simulate(fiber: Fiber, theta_i: float, rays: int = 10_000_000, seed: int = 0
     while done < rays:
         count = min(BATCH, rays - done)
         paths = tracer.trace_batch(mod, done, count, state, theta_i, fiber.eta, fiber.beta, fiber.alpha, lay,
-                                   analog_mu=analog_mu, microfacets=fiber.microfacets)
+                                   analog_mu=analog_mu, microfacets=fiber.microfacets, aspect=fiber.aspect,
+                                   phi_i=phi_i)
         tally.add(paths, zero_absorption=analog_absorption)
         done += count
         if progress is not None:
             progress(done, rays)
     seconds = time.perf_counter() - t0
-    ds = _dataset(tally, lay, fiber, theta_i, rays, seed, mus, seconds, backend)
+    ds = _dataset(tally, lay, fiber, theta_i, rays, seed, mus, seconds, backend, phi_i)
     ds.attrs["absorption"] = "analog" if analog_absorption else "reweighted"
     return ds
 
@@ -105,7 +119,8 @@ def simulate(fiber: Fiber, theta_i: float, rays: int = 10_000_000, seed: int = 0
 def simulate_incidences(fiber: Fiber, theta_i: Sequence[float], rays: int = 10_000_000,
                         seeds: int | Sequence[int] = 0, *, mu_a: float | Iterable[float] | None = None,
                         resolution: Sequence[int] = (400, 100), backend: str = "llvm",
-                        progress: Callable[[int, int], None] | None = None) -> xr.Dataset:
+                        progress: Callable[[int, int], None] | None = None,
+                        phi_i: float | str = 0.0) -> xr.Dataset:
     """:func:`simulate` at every incidence of ``theta_i`` (radians), ``rays`` paths each, traced
     together: up to WAVEFRONT paths (all incidences) share each wavefront's kernel launches.
 
@@ -115,9 +130,11 @@ def simulate_incidences(fiber: Fiber, theta_i: Sequence[float], rays: int = 10_0
     mu_a=mu_a, resolution=resolution)`` bit for bit (the same per-path random states and strata of
     h, the same fixed-point tally per incidence). attrs: those of :func:`simulate` but theta_i and
     seed; ``seconds`` is the whole call's. ``progress(done, total)`` counts paths of all incidences.
+    One ``phi_i`` (as :func:`simulate`'s) orients every incidence.
     """
     if not isinstance(fiber, Fiber):
         raise FiberlabError(f"expected a fiberlab.Fiber, got {type(fiber).__name__}")
+    phi_i = check_phi_i(phi_i)
     if isinstance(theta_i, (str, bytes)) or not isinstance(theta_i, (Sequence, np.ndarray)):
         raise FiberlabError(f"theta_i must be a sequence of incidences (radians), got {theta_i!r}")
     thetas = [check_theta("theta_i", t) for t in np.asarray(theta_i, dtype=object).ravel()]
@@ -150,18 +167,20 @@ def simulate_incidences(fiber: Fiber, theta_i: Sequence[float], rays: int = 10_0
         for k0 in range(0, n_inc, per_wave):
             k1 = min(k0 + per_wave, n_inc)
             paths = tracer.trace_batch(mod, done, count, states[k0:k1], thetas[k0:k1], fiber.eta, fiber.beta,
-                                       fiber.alpha, lay, microfacets=fiber.microfacets)
+                                       fiber.alpha, lay, microfacets=fiber.microfacets, aspect=fiber.aspect,
+                                       phi_i=phi_i)
             tally.add(paths, first_node=k0, n_nodes=k1 - k0)
             if progress is not None:
                 progress(done * n_inc + count * k1, rays * n_inc)
         done += count
     seconds = time.perf_counter() - t0
-    ds = _dataset(tally, lay, fiber, thetas, rays, seed_list, mus, seconds, backend)
+    ds = _dataset(tally, lay, fiber, thetas, rays, seed_list, mus, seconds, backend, phi_i)
     ds.attrs["absorption"] = "reweighted"
     return ds
 
 
-def _dataset(tally: Tally, lay: Layout, fiber: Fiber, theta_i, rays, seed, mus, seconds, backend) -> xr.Dataset:
+def _dataset(tally: Tally, lay: Layout, fiber: Fiber, theta_i, rays, seed, mus, seconds, backend,
+             phi_i=0.0) -> xr.Dataset:
     """The result Dataset; with ``theta_i`` and ``seed`` sequences (one per tally node), the
     variables carry a leading ``incidence`` dimension."""
     from ..version import __version__
@@ -194,7 +213,8 @@ def _dataset(tally: Tally, lay: Layout, fiber: Fiber, theta_i, rays, seed, mus, 
     ds["theta_o"].attrs.update(units="rad", long_name="exit longitudinal angle (bin centre)")
     ds["phi"].attrs.update(units="rad", long_name="azimuth phi_o - phi_i (bin centre)")
     ds["mu_a"].attrs.update(long_name="absorption coefficient per unit fiber radius")
-    ds.attrs.update(kind="simulation", eta=fiber.eta, beta=fiber.beta, alpha=fiber.alpha, microfacets=fiber.microfacets)
+    ds.attrs.update(kind="simulation", eta=fiber.eta, beta=fiber.beta, alpha=fiber.alpha, microfacets=fiber.microfacets,
+                    aspect=fiber.aspect, phi_i=phi_i if isinstance(phi_i, str) else float(phi_i))
     if not multi:
         ds.attrs.update(theta_i=float(theta_i))
     ds.attrs.update(rays=int(rays))

@@ -81,8 +81,10 @@ class Layout:
 class _Params:
     """Trace parameters as opaque JIT variables: changing them does not recompile the kernel."""
 
-    def __init__(self, mod, theta_i, eta, beta, alpha):
+    def __init__(self, mod, theta_i, eta, beta, alpha, aspect: float = 1.0):
         F = mod.Float
+        #: None for the circle (its kernel is today's, bit for bit); else 1 / aspect, opaque
+        self.inv_aspect = None if aspect == 1.0 else dr.opaque(F, float(1.0 / aspect))
         self.sin_ti = dr.opaque(F, float(math.sin(theta_i)))
         self.cos_ti = dr.opaque(F, float(math.cos(theta_i)))
         self.eta = dr.opaque(F, float(eta))
@@ -106,6 +108,17 @@ def _dot(ax, ay, az, bx, by, bz):
     return ax * bx + ay * by + az * bz
 
 
+def macro_normal(py, pz, inv_aspect=None):
+    """The outward unit normal (ny, nz) of the cross-section at the point (py, pz) of the unit
+    circle: the circle's own (py, pz) for ``inv_aspect`` None; on the ellipse y^2 + z^2 / a^2 = 1,
+    whose point (y, z) = (py, a pz) has the normal along the gradient (y, z / a^2) = (py, pz / a)."""
+    if inv_aspect is None:
+        return py, pz
+    gz = pz * inv_aspect
+    inv = dr.rsqrt(py * py + gz * gz)
+    return py * inv, gz * inv
+
+
 @dr.syntax
 def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: int, analog_mu,
                    py, pz, dx, dy, dz, w, L, seg, rng, outcome, active):
@@ -114,6 +127,11 @@ def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: i
     State: position (py, pz) on the unit circle, propagation direction d, weight w, internal
     length L, internal segment count seg, RNG. A path that escapes or is
     lost records its ``outcome`` (lobe index, or n_lobes + loss cause) and becomes inactive.
+
+    On an ellipse (``prm.inv_aspect`` set) (py, pz) is the position in the scaled coordinates
+    (y, z / aspect), which put the ellipse y^2 + z^2 / aspect^2 = 1 on the unit circle: the
+    macro normal is the ellipse's, (py, pz / aspect) normalised, and the chord is the circle's in
+    the scaled coordinates, whose parameter is still the real length (docs/elliptical.md §1).
     """
     Float, UInt32 = mod.Float, mod.UInt32
     it = UInt32(0)
@@ -133,13 +151,14 @@ def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: i
         u4 = rng.next_float32()
 
         inside = seg > 0
-        # macro normal n = (0, py, pz); shading normal tilted toward +x, oriented to the incident side
+        # macro normal n = (0, ny, nz); shading normal tilted toward +x, oriented to the incident side
         # (sgn = -1 inside, +1 outside; sgn * cos_a etc. are selected from the signed uniforms)
+        ny, nz = macro_normal(py, pz, prm.inv_aspect)
         sgn_cos_a = dr.select(inside, neg_cos_a, cos_a)
         sgn_sin_a = dr.select(inside, neg_sin_a, sin_a)
         nsx = sgn_sin_a
-        nsy = sgn_cos_a * py
-        nsz = sgn_cos_a * pz
+        nsy = sgn_cos_a * ny
+        nsz = sgn_cos_a * nz
         ix, iy, iz = -dx, -dy, -dz                         # toward where the ray came from
         cos_in = _dot(ix, iy, iz, nsx, nsy, nsz)
         backfacing = cos_in <= 0.0
@@ -147,8 +166,8 @@ def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: i
         # microfacet normal around n_s: m ∝ n_s + s_x t1 + s_y t2
         sx, sy = sample_slope(u1, u2, beta, microfacets)
         neg_sgn_sin_a = dr.select(inside, sin_a, neg_sin_a)
-        t1x, t1y, t1z = sgn_cos_a, neg_sgn_sin_a * py, neg_sgn_sin_a * pz   # along the axis
-        t2x, t2y, t2z = Float(0.0), -pz, py                                            # around the fiber
+        t1x, t1y, t1z = sgn_cos_a, neg_sgn_sin_a * ny, neg_sgn_sin_a * nz   # along the axis
+        t2x, t2y, t2z = Float(0.0), -nz, ny                                            # around the fiber
         mx = nsx + sx * t1x + sy * t2x
         my = nsy + sx * t1y + sy * t2y
         mz = nsz + sx * t1z + sy * t2z
@@ -177,7 +196,7 @@ def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: i
         g1_o = dr.select(right_side, smith_g1(dr.abs(cos_on), beta, microfacets), 0.0)
         w_new = w * w_m
         # the scattered ray must also leave the macro surface on the chosen side
-        o_out = oy * py + oz * pz                       # > 0: leaving the fiber outward
+        o_out = oy * ny + oz * nz                       # > 0: leaving the fiber outward
         goes_out = (~inside & reflect) | (inside & ~reflect)
         macro_ok = dr.select(goes_out, o_out > 0.0, o_out < 0.0)
         shadowed = (u4 >= g1_o) & (c > 0.0)
@@ -197,12 +216,14 @@ def _interact_loop(mod, prm: _Params, lay: Layout, microfacets: str, max_iter: i
         w = dr.select(lost_back & backfacing, w, dr.select(lost_back | lost_shadow | escaped, w_new, w))
         w = dr.select(dead_zero, 0.0, w)      # a zero-valued sample of the estimator, not a loss
 
-        # continue inside: move to the next interface along the exact chord
-        a = dr.maximum(oy * oy + oz * oz, _MIN_CROSS_SECTION2)
-        b = 2.0 * (py * oy + pz * oz)
+        # continue inside: move to the next interface along the exact chord (on an ellipse in the
+        # scaled coordinates, where the direction's z is oz / aspect and t is still the real length)
+        soz = oz if prm.inv_aspect is None else oz * prm.inv_aspect
+        a = dr.maximum(oy * oy + soz * soz, _MIN_CROSS_SECTION2)
+        b = 2.0 * (py * oy + pz * soz)
         t = dr.maximum(-b / a, 0.0)
         npy = py + t * oy
-        npz = pz + t * oz
+        npz = pz + t * soz
         rn = dr.rsqrt(dr.maximum(npy * npy + npz * npz, TINY_DENOMINATOR))
         new_seg = seg + 1
         absorbed = dr.zeros(mod.Bool, dr.width(stays))
@@ -261,9 +282,22 @@ def path_rng(mod, seed, path):
     return rng
 
 
+#: ``phi_i`` of a fiber whose orientation is uniformly distributed (a twisting fiber)
+UNIFORM_ORIENTATION = "uniform"
+
+
+def mean_projected_width(aspect: float) -> float:
+    """The mean over orientations of the ellipse's projected half-width
+    W(phi) = sqrt(sin^2 phi + aspect^2 cos^2 phi): (2 / pi) E(1 - aspect^2), E the complete
+    elliptic integral of the second kind (1 for the circle)."""
+    from scipy.special import ellipe
+
+    return 2.0 / math.pi * float(ellipe(1.0 - aspect * aspect))
+
+
 def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float, beta: float,
                 alpha: float, lay: Layout, analog_mu: float | None = None,
-                microfacets: str = "beckmann") -> "Paths":
+                microfacets: str = "beckmann", aspect: float = 1.0, phi_i=0.0) -> "Paths":
     """Trace ``count`` paths numbered first_ray ... first_ray + count - 1 (one batch).
 
     Returns the per-path :class:`Paths` in ray order. A path's random numbers depend only on the
@@ -277,13 +311,21 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float
     (path j of incidence k at position k count + j), and each is traced exactly as path j of a
     batch of that incidence alone: the same random state, stratum of h and direction, so the same
     result bit for bit. Only the entry direction and the random state differ between incidences.
+
+    An elliptical fiber (``aspect`` < 1: the cross-section y^2 + z^2 / aspect^2 = 1) is lit from
+    w_i = (sin theta_i, cos theta_i cos phi_i, cos theta_i sin phi_i); the beam covers its projected
+    width for that direction, and exit directions are binned at phi = phi_o - phi_i.
+    ``phi_i = UNIFORM_ORIENTATION`` draws each path's phi_i uniformly and weights it by the width
+    its orientation intercepts, W(phi_i) / mean W: the average of a twisting fiber, normalised by
+    the power it intercepts. The circle (aspect 1) has no orientation: phi_i is not used, and its
+    kernel is the same as before ellipses existed.
     """
     Float, UInt32, UInt64 = mod.Float, mod.UInt32, mod.UInt64
     thetas = [float(t) for t in (theta_i if isinstance(theta_i, (list, tuple, np.ndarray)) else [theta_i])]
     states = [int(s) for s in (seed_state if isinstance(seed_state, (list, tuple, np.ndarray)) else [seed_state])]
     if len(states) != len(thetas):
         raise ValueError("trace_batch: one seed state per incidence")
-    prm = _Params(mod, thetas[0], eta, beta, alpha)
+    prm = _Params(mod, thetas[0], eta, beta, alpha, aspect)
     mu_analog = None if analog_mu is None else dr.opaque(Float, float(analog_mu))
     total = count * len(thetas)
     idx = dr.arange(UInt32, total)
@@ -300,12 +342,29 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float
     rng = path_rng(mod, seed, UInt64(local) + dr.opaque(UInt64, first_ray))
     u = rng.next_float32()
     h = -1.0 + 2.0 * (Float(local) + u) / dr.opaque(Float, float(count))
-    py = dr.sqrt(dr.maximum(1.0 - h * h, 0.0))     # entry point (cos γ, -h): docs/theory.md §5.2
-    pz = -h
-    dx = dr.full(Float, -1.0, total) * sin_ti       # propagation direction -w_i
-    dy = dr.full(Float, -1.0, total) * cos_ti
-    dz = dr.zeros(Float, total)
     w = dr.full(Float, 1.0, total)
+    orientation = None                              # (cos phi_i, sin phi_i) of each ray, or of all
+    if prm.inv_aspect is None:
+        py = dr.sqrt(dr.maximum(1.0 - h * h, 0.0))  # entry point (cos γ, -h): docs/theory.md §5.2
+        pz = -h
+        dx = dr.full(Float, -1.0, total) * sin_ti   # propagation direction -w_i
+        dy = dr.full(Float, -1.0, total) * cos_ti
+        dz = dr.zeros(Float, total)
+    else:
+        if phi_i == UNIFORM_ORIENTATION:
+            # each ray its own orientation, kept by ray number for the tally (compaction reorders)
+            sp, cp = dr.sincos(dr.two_pi * rng.next_float32())
+            w = projected_width(sp, cp, aspect) * dr.opaque(Float, 1.0 / mean_projected_width(aspect))
+            orientation = [Float(cp), Float(sp)]
+            dr.eval(*orientation)
+            cp, sp = orientation
+        else:
+            cp, sp = (dr.opaque(Float, float(v)) for v in (math.cos(phi_i), math.sin(phi_i)))
+            orientation = (cp, sp)
+        py, pz = ellipse_entry(h, cp, sp, aspect, prm.inv_aspect)
+        dx = dr.full(Float, -1.0, total) * sin_ti
+        dy = -cos_ti * cp
+        dz = -cos_ti * sp
     L = dr.zeros(Float, total)
     seg = dr.zeros(UInt32, total)
     code_trunc = lay.n_lobes + LOSS_CAUSES.index("truncation")
@@ -330,7 +389,12 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float
         truncate = done >= MAX_INTERACTIONS
         # a path still alive at the cap is tallied as truncation loss with its current weight
         finished = dr.full(mod.Bool, True, n) if truncate else ~active
-        slot = tally_slot(mod, lay, outcome, dx, dy, dz)
+        if orientation is None:
+            slot = tally_slot(mod, lay, outcome, dx, dy, dz)
+        else:                                       # bin at phi = phi_o - phi_i
+            cp, sp = orientation if isinstance(orientation, tuple) else \
+                (dr.gather(Float, orientation[0], ray), dr.gather(Float, orientation[1], ray))
+            slot = tally_slot(mod, lay, outcome, dx, cp * dy + sp * dz, cp * dz - sp * dy)
         for dst, src in zip(out, (slot, w, L)):
             dr.scatter(dst, src, ray, finished)
         # the tally's per-group bounds (max w, max -L) of the paths that end here; a maximum does
@@ -366,6 +430,30 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float
         n_pass += 1
         max_iter = pass_length(n_pass, n_alive, done)
     return out
+
+
+def projected_width(sin_phi, cos_phi, aspect: float):
+    """The half-width sqrt(sin^2 phi + aspect^2 cos^2 phi) of the ellipse y^2 + z^2 / aspect^2 = 1
+    seen along the cross-section direction (cos phi, sin phi)."""
+    return dr.sqrt(sin_phi * sin_phi + (aspect * aspect) * cos_phi * cos_phi)
+
+
+def ellipse_entry(h, cos_phi, sin_phi, aspect: float, inv_aspect):
+    """The entry point, in the scaled coordinates (y, z / aspect) of the unit circle, of the ray of
+    impact offset h in [-1, 1] (a fraction of the projected half-width, h's sign as the circle's:
+    at phi = 0 the ray at h enters at z = -h W) coming from the cross-section direction
+    (cos phi, sin phi): the near root of |s v + tau u|_scaled = 1, with u = (cos phi, sin phi),
+    v = (-sin phi, cos phi) and s = -h W(phi)."""
+    s = -h * projected_width(sin_phi, cos_phi, aspect)
+    vy, vz = -sin_phi, cos_phi
+    uq, vq = sin_phi * inv_aspect, vz * inv_aspect             # z components, scaled
+    A = cos_phi * cos_phi + uq * uq
+    B = 2.0 * s * (vy * cos_phi + vq * uq)
+    C = s * s * (vy * vy + vq * vq) - 1.0
+    tau = (-B + dr.sqrt(dr.maximum(B * B - 4.0 * A * C, 0.0))) / (2.0 * A)
+    py, pz = s * vy + tau * cos_phi, s * vq + tau * uq
+    inv = dr.rsqrt(dr.maximum(py * py + pz * pz, TINY_DENOMINATOR))
+    return py * inv, pz * inv
 
 
 def pass_length(n_pass: int, n_alive: int, done: int) -> int:

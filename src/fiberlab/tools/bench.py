@@ -5,6 +5,7 @@ these machines are shared and noisy: only ratios measured side by side mean some
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 
@@ -82,12 +83,44 @@ def bench_simulate(rays: int, out, repeats: int = 3) -> dict:
               f"mitsuba cylinder+roughdielectric: {r_mi / 1e6:7.2f} M paths/s   ratio {r_fl / r_mi:.2f}")
     _print(out, f"simulate  CPU seconds per {rays} paths (all threads, best of {repeats}): fiberlab {c_fl:.3f} s   "
               f"mitsuba {c_mi:.3f} s   ratio {c_mi / max(c_fl, 1e-9):.2f}")
+    ellipse = bench_ellipse(fib, rays, repeats)
+    _print(out, f"simulate  elliptical fiber (aspect {ELLIPSE_ASPECT}, φi π/4 / uniform) vs round, same material: "
+                f"{ellipse['fixed_paths_per_s'] / 1e6:.2f} / {ellipse['uniform_paths_per_s'] / 1e6:.2f} M paths/s vs "
+                f"{ellipse['round_paths_per_s'] / 1e6:.2f}   ratio {ellipse['fixed_ratio']:.2f} / "
+                f"{ellipse['uniform_ratio']:.2f} (goal >= 0.7)")
     grid_s = PAPER_GRID_TRACES * PAPER_RAYS / r_fl
     _print(out, f"simulate  paper grid estimate ({PAPER_GRID_TRACES} traces x 1e7 rays, 14 μa each): "
               f"{grid_s / 60:.1f} min fiberlab vs {PAPER_GRID_TRACES * PAPER_RAYS / r_mi / 60:.1f} min mitsuba   "
               f"ratio {r_fl / r_mi:.2f}")
     return {"fiberlab_paths_per_s": r_fl, "mitsuba_paths_per_s": r_mi, "paper_grid_minutes": grid_s / 60,
-            "fiberlab_cpu_s": c_fl, "mitsuba_cpu_s": c_mi, "first_call_s": cold, "first_call_system_s": cold_sys}
+            "fiberlab_cpu_s": c_fl, "mitsuba_cpu_s": c_mi, "first_call_s": cold, "first_call_system_s": cold_sys,
+            **{f"ellipse_{k}": v for k, v in ellipse.items()}}
+
+
+#: the elliptical fiber of ``bench simulate`` (a typical hair's minor / major axis)
+ELLIPSE_ASPECT = 0.7
+
+
+def bench_ellipse(fib, rays: int, repeats: int = 3) -> dict:
+    """Paths per second of ``fib`` with an elliptical cross-section (at phi_i = pi/4, and averaged
+    over orientations) against the round ``fib``, alternating, best of ``repeats``. The ellipse's
+    paths differ (more TRT, other chords): the ratio is the cost of a setting, not of a bounce."""
+    from ..simulator import simulate
+
+    ell = fib.with_(aspect=ELLIPSE_ASPECT)
+    runs = {"round": lambda k: simulate(fib, 0.5, rays=rays, seed=k),
+            "fixed": lambda k: simulate(ell, 0.5, rays=rays, seed=k, phi_i=math.pi / 4),
+            "uniform": lambda k: simulate(ell, 0.5, rays=rays, seed=k, phi_i="uniform")}
+    for run in runs.values():
+        run(1)                                                # compile and fault in
+    best = {name: float("inf") for name in runs}
+    for k in range(repeats):
+        for name, run in runs.items():
+            best[name] = min(best[name], _best_of(lambda: run(2 + k), 1))
+    out = {f"{name}_paths_per_s": rays / t for name, t in best.items()}
+    out["fixed_ratio"] = best["round"] / best["fixed"]
+    out["uniform_ratio"] = best["round"] / best["uniform"]
+    return out
 
 
 def profile_simulate(fib, theta_i: float, rays: int, seed: int = 3) -> dict:

@@ -1,0 +1,233 @@
+"""Claims about the simulator on elliptical fibers (docs/elliptical.md): energy is conserved, the
+symmetries of the ellipse hold (phi_i -> -phi_i mirrors the image, phi_i -> phi_i + pi leaves it),
+the ellipse tends to the circle, the twisting fiber is the width-weighted average of orientations,
+the circle is the 0.5.0 simulator bit for bit, and a smooth ellipse agrees with an independent 2-D
+trace with Bravais' indices (tests/smooth_ellipse_2d.py) — each statistical claim with a negative
+control that the same statistic rejects.
+
+The image comparisons use replicates: K simulations per setting with different seeds (one
+wavefront), the per-bin Welch statistic t^2 between two settings, and its mean over the bins that
+hold enough paths. Under the claim each t^2 follows roughly the square of a t distribution with
+nu = 2K - 2 degrees of freedom: mean nu / (nu - 2), variance 2 nu^2 (nu - 1) / ((nu - 2)^2 (nu - 4));
+a claim fails when the mean exceeds its expectation by 6 standard errors.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import math
+
+import numpy as np
+import pytest
+
+import fiberlab as fl
+from fiberlab.errors import FiberlabError
+from fiberlab.grid import LatLong
+from fiberlab.simulator import simulate_incidences
+
+import smooth_ellipse_2d
+
+ETA = 1.55
+RES = (24, 12)
+K = 12                       # replicates per setting
+REPLICATE_RAYS = 1 << 16
+MIN_PATHS = 25               # a bin is compared when it holds this many paths per replicate
+
+
+@functools.lru_cache(maxsize=None)
+def replicates(fiber, theta_i, phi_i, seed0=0, rays=REPLICATE_RAYS):
+    """(K, lobe, theta_o, phi) power fractions per bin at mu_a = fiber.mu_a[0], K seeds (cached:
+    a claim and its control share their simulations; never modified)."""
+    sims = simulate_incidences(fiber, [theta_i] * K, rays=rays, seeds=list(range(seed0, seed0 + K)),
+                               resolution=RES, phi_i=phi_i)
+    g = LatLong(*RES)
+    return sims["S"].values[:, :, 0] * g.solid_angle[None, None, :, None]
+
+
+def welch_excess(a, b, rays=REPLICATE_RAYS) -> float:
+    """How many standard errors the mean Welch t^2 of replicate sets ``a`` and ``b`` lies above its
+    expectation under equal means (module docstring)."""
+    keep = (a.mean(axis=0) * rays >= MIN_PATHS) & (b.mean(axis=0) * rays >= MIN_PATHS)
+    ma, mb = a.mean(axis=0)[keep], b.mean(axis=0)[keep]
+    va, vb = a.var(axis=0, ddof=1)[keep], b.var(axis=0, ddof=1)[keep]
+    t2 = (ma - mb) ** 2 / ((va + vb) / K)
+    nu = 2 * K - 2
+    mean = nu / (nu - 2)
+    var = 2 * nu * nu * (nu - 1) / ((nu - 2) ** 2 * (nu - 4))
+    assert keep.sum() > 100
+    return float((t2.mean() - mean) / math.sqrt(var / keep.sum()))
+
+
+def mirrored(x):
+    """The image at phi -> -phi (bin k <-> n_phi - 1 - k: the bins are symmetric about 0)."""
+    return x[..., ::-1]
+
+
+FIBER = fl.Fiber(eta=ETA, beta=0.2, alpha=fl.deg(-2), mu_a=[0.0])
+
+
+# --- energy -----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("microfacets", ["beckmann", "ggx"])
+@pytest.mark.parametrize("aspect,phi_i,theta_i", [(0.85, 0.0, 0.3), (0.55, 1.0, 1.1), (0.7, "uniform", 0.6),
+                                                  (0.55, math.pi / 2, 0.0)])
+def test_energy_plus_loss_is_one_without_absorption(aspect, phi_i, theta_i, microfacets):
+    fiber = fl.Fiber(eta=ETA, beta=0.15, alpha=fl.deg(3), microfacets=microfacets, aspect=aspect)
+    sim = fl.simulate(fiber, theta_i, rays=1 << 20, seed=3, phi_i=phi_i, resolution=RES)
+    total = float(sim["energy"].sum("lobe").isel(mu_a=0) + sim["loss"].isel(mu_a=0))
+    se = float(sim["total_stderr"].isel(mu_a=0))
+    assert 0 < se < 0.01
+    assert abs(total - 1) < 4 * se + 1e-6, (total, se)
+
+
+# --- symmetries --------------------------------------------------------------------------------------
+
+def test_mirroring_phi_i_mirrors_the_image():
+    f = FIBER.with_(aspect=0.6)
+    a = replicates(f, 0.5, 0.6, seed0=0)
+    b = replicates(f, 0.5, -0.6, seed0=100)
+    assert welch_excess(a, mirrored(b)) < 6
+
+
+def test_negative_control_the_image_at_minus_phi_i_unmirrored_differs():
+    f = FIBER.with_(aspect=0.6)
+    a = replicates(f, 0.5, 0.6, seed0=0)
+    b = replicates(f, 0.5, -0.6, seed0=100)
+    assert welch_excess(a, b) > 6
+
+
+def test_turning_phi_i_by_pi_leaves_the_image():
+    f = FIBER.with_(aspect=0.6)
+    assert welch_excess(replicates(f, 0.5, 0.6, seed0=0), replicates(f, 0.5, 0.6 + math.pi, seed0=200)) < 6
+
+
+def test_negative_control_turning_phi_i_by_half_pi_changes_the_image():
+    f = FIBER.with_(aspect=0.6)
+    assert welch_excess(replicates(f, 0.5, 0.6, seed0=0), replicates(f, 0.5, 0.6 + math.pi / 2, seed0=200)) > 6
+
+
+def test_an_ellipse_tends_to_the_circle():
+    circle = replicates(FIBER, 0.5, 0.0, seed0=0)
+    assert welch_excess(replicates(FIBER.with_(aspect=0.999), 0.5, 0.7, seed0=300), circle) < 6
+
+
+def test_negative_control_an_ellipse_of_aspect_0_9_is_not_the_circle():
+    circle = replicates(FIBER, 0.5, 0.0, seed0=0)
+    assert welch_excess(replicates(FIBER.with_(aspect=0.9), 0.5, 0.7, seed0=300), circle) > 6
+
+
+# --- the twisting fiber -----------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=None)
+def _orientation_average(fiber, theta_i, weighted: bool, n: int = 32):
+    """The mean over n equally spaced phi_i of each orientation's image, weighted by its projected
+    half-width W (the power it intercepts) or not."""
+    phis = (np.arange(n) + 0.5) * (2 * math.pi / n)
+    a = fiber.aspect
+    total, wsum = 0.0, 0.0
+    for k, ph in enumerate(phis):
+        w = math.sqrt(math.sin(ph) ** 2 + (a * math.cos(ph)) ** 2) if weighted else 1.0
+        total = total + w * replicates(fiber, theta_i, float(ph), seed0=1000 + K * k, rays=REPLICATE_RAYS // 4)
+        wsum += w
+    return total / wsum
+
+
+def test_uniform_orientation_is_the_width_weighted_average_of_orientations():
+    f = FIBER.with_(aspect=0.55)
+    # the average of 32 orientations' replicates: each replicate's image is a mean of 32 images of
+    # a quarter of the rays, so replicate variances stay comparable to the uniform run's
+    avg = _orientation_average(f, 0.4, weighted=True)
+    uni = replicates(f, 0.4, "uniform", seed0=5000, rays=REPLICATE_RAYS * 8)
+    assert welch_excess(uni, avg, rays=REPLICATE_RAYS * 8) < 6
+
+
+def test_negative_control_the_unweighted_average_of_orientations_differs():
+    f = FIBER.with_(aspect=0.55)
+    avg = _orientation_average(f, 0.4, weighted=False)
+    uni = replicates(f, 0.4, "uniform", seed0=5000, rays=REPLICATE_RAYS * 8)
+    assert welch_excess(uni, avg, rays=REPLICATE_RAYS * 8) > 6
+
+
+# --- an independent check: the smooth ellipse in 2-D ------------------------------------------------
+
+SMOOTH = dict(eta=ETA, theta_i=0.6, mu_a=(0.0, 0.5))
+
+
+def _smooth_simulation(aspect, phi_i, rays=1 << 21):
+    f = fl.Fiber(eta=ETA, beta=0.0, alpha=0.0, mu_a=list(SMOOTH["mu_a"]), aspect=aspect)
+    sim = fl.simulate(f, SMOOTH["theta_i"], rays=rays, seed=11, phi_i=phi_i, resolution=(36, 18))
+    g = LatLong(36, 18)
+    per_phi = (sim["S"].values * g.solid_angle[None, None, :, None]).sum(axis=2)     # (lobe, mu, phi)
+    return sim, per_phi, rays
+
+
+def _chi2_per_dof(per_phi, hist, rays) -> float:
+    """Pearson's chi^2 per bin of the simulated path counts against the 2-D reference's
+    expectation, over lobes p <= 3 at mu_a = 0 (weights are 1 on a smooth lossless fiber: the counts
+    are multinomial, and the stratified h only lowers their variance), bins expecting >= 20 paths."""
+    obs = np.stack([per_phi[p, 0] for p in range(4)]) * rays
+    exp = np.stack([hist[p][0] for p in range(4)]) * rays
+    keep = exp >= 20
+    return float(((obs[keep] - exp[keep]) ** 2 / exp[keep]).mean()), int(keep.sum())
+
+
+@pytest.mark.parametrize("aspect,phi_i", [(0.7, 0.6), (0.55, 1.3), (1.0, 0.0)])
+def test_smooth_ellipse_agrees_with_the_2d_bravais_trace(aspect, phi_i):
+    sim, per_phi, rays = _smooth_simulation(aspect, phi_i)
+    energy, hist = smooth_ellipse_2d.trace(ETA, SMOOTH["theta_i"], aspect, phi_i, mu_a=SMOOTH["mu_a"], n_h=100_000)
+    for p, lobe in enumerate(["R", "TT", "TRT", "TRRT", "rest"]):
+        for c in range(2):
+            e, se = (float(sim[v].sel(lobe=lobe).isel(mu_a=c)) for v in ("energy", "energy_stderr"))
+            assert abs(e - energy[p][c]) < 4 * se + 2e-5, (lobe, c, e, energy[p][c], se)
+    chi2, n = _chi2_per_dof(per_phi, hist, rays)
+    assert n > 40 and chi2 < 1 + 6 * math.sqrt(2 / n), chi2
+    assert float(sim["loss"].isel(mu_a=0)) < 1e-3        # smooth: only the few paths truncated by the cap
+
+
+@pytest.mark.parametrize("wrong", ["aspect", "mirror"])
+def test_negative_control_the_2d_trace_of_another_ellipse_is_rejected(wrong):
+    sim, per_phi, rays = _smooth_simulation(0.7, 0.6)
+    aspect, phi_i = (0.8, 0.6) if wrong == "aspect" else (0.7, -0.6)
+    _, hist = smooth_ellipse_2d.trace(ETA, SMOOTH["theta_i"], aspect, phi_i, mu_a=SMOOTH["mu_a"], n_h=100_000)
+    chi2, n = _chi2_per_dof(per_phi, hist, rays)
+    assert chi2 > 1 + 6 * math.sqrt(2 / n), chi2
+
+
+# --- the circle ------------------------------------------------------------------------------------
+
+#: sha256 of S and energy of the circle below, written by fiberlab 0.5.0 (before ellipses existed)
+CIRCLE_050 = "f4b975d2a54f7f50eb3e0a36e176dcfe34b49baeb6b38d47c58b804d98ff0afb"
+
+
+def _digest(sim) -> str:
+    h = hashlib.sha256()
+    for v in ("S", "energy", "loss_cause"):
+        h.update(np.ascontiguousarray(sim[v].values).tobytes())
+    return h.hexdigest()
+
+
+def test_the_circle_is_the_050_simulator_bit_for_bit_at_any_phi_i():
+    f = fl.Fiber(eta=ETA, beta=0.1, alpha=fl.deg(-2), mu_a=[0.0, 0.5])
+    digests = {_digest(fl.simulate(f, 0.5, rays=1 << 18, seed=4, phi_i=ph, resolution=RES)) for ph in (0.0, 1.1, "uniform")}
+    assert digests == {CIRCLE_050}
+
+
+def test_the_dataset_records_aspect_and_phi_i():
+    f = fl.Fiber(eta=ETA, beta=0.1, aspect=0.8)
+    assert fl.simulate(f, 0.5, rays=1000, phi_i=0.3, resolution=RES).attrs["phi_i"] == 0.3
+    sim = fl.simulate(f, 0.5, rays=1000, phi_i="uniform", resolution=RES)
+    assert sim.attrs["phi_i"] == "uniform" and sim.attrs["aspect"] == 0.8
+
+
+# --- bad input ---------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("aspect", [0.0, -0.5, 1.5, float("nan"), float("inf"), "round", None, 0.01])
+def test_a_bad_aspect_is_a_clear_error(aspect):
+    with pytest.raises(FiberlabError, match="aspect"):
+        fl.Fiber(aspect=aspect)
+
+
+@pytest.mark.parametrize("phi_i", [float("nan"), float("inf"), -float("inf"), "sideways", None, [0.1]])
+def test_a_bad_phi_i_is_a_clear_error(phi_i):
+    with pytest.raises(FiberlabError, match="phi_i"):
+        fl.simulate(fl.Fiber(aspect=0.7), 0.5, rays=1000, phi_i=phi_i)
