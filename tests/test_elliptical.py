@@ -231,3 +231,66 @@ def test_a_bad_aspect_is_a_clear_error(aspect):
 def test_a_bad_phi_i_is_a_clear_error(phi_i):
     with pytest.raises(FiberlabError, match="phi_i"):
         fl.simulate(fl.Fiber(aspect=0.7), 0.5, rays=1000, phi_i=phi_i)
+
+
+# --- the models on ellipses -------------------------------------------------------------------------
+
+ELLIPSE_MODEL_FIBER = fl.Fiber(eta=ETA, beta=0.3, alpha=fl.deg(-2), mu_a=[0.0, 0.5], aspect=0.7)
+MODEL_RES = (90, 45)
+
+
+@functools.lru_cache(maxsize=None)
+def _twisting_halves(theta_i):
+    """Two independent half simulations of the twisting elliptical fiber (seeds 0 and 1)."""
+    return tuple(fl.simulate(ELLIPSE_MODEL_FIBER, theta_i, rays=1 << 21, seed=s, phi_i="uniform", resolution=MODEL_RES)
+                 for s in (0, 1))
+
+
+def _scores(model, theta_i):
+    """{lobe: (rel-L1 of the model against both halves together, the halves' rel-L1 between
+    themselves: the noise floor)} at mu_a = 0."""
+    from fiberlab.analysis.measures import relative_l1
+
+    a, b = _twisting_halves(theta_i)
+    g = LatLong(*MODEL_RES)
+    img = model.image(theta_i, resolution=MODEL_RES, supersample=2)
+    out = {}
+    for lobe in ("R", "TT", "TRT"):
+        sa, sb = (s["S"].sel(lobe=lobe).isel(mu_a=0).values for s in (a, b))
+        m = img["S"].sel(lobe=lobe).isel(mu_a=0).values
+        out[lobe] = (relative_l1(m, 0.5 * (sa + sb), g.solid_angle), relative_l1(sa, sb, g.solid_angle))
+    return out
+
+
+@pytest.mark.parametrize("theta_i", [0.3, 1.0])
+def test_fiberlab2026_tracks_the_twisting_elliptical_fiber(theta_i):
+    """Its table measured on the orientation-averaged ellipse, TRT's tallied profile: R, TT and TRT
+    within 0.05 + 2 noise floors of the simulation (huang2022's acceptance of docs/huang2022.md)."""
+    scores = _scores(fl.models.get("fiberlab2026", ELLIPSE_MODEL_FIBER), theta_i)
+    for lobe, (err, floor) in scores.items():
+        assert err <= 0.05 + 2 * floor, (lobe, err, floor)
+
+
+@pytest.mark.parametrize("theta_i", [0.3, 1.0])
+def test_negative_control_the_round_fiberlab2026_misses_the_ellipse_s_trt(theta_i):
+    err, floor = _scores(fl.models.get("fiberlab2026", ELLIPSE_MODEL_FIBER.with_(aspect=1.0)), theta_i)["TRT"]
+    assert err > 0.05 + 2 * floor, (err, floor)
+
+
+def _r_energy(fiber, phi_i):
+    # independent seeds for the round and the elliptical run: the same seed would stratify h alike
+    sim = fl.simulate(fiber, 0.4, rays=1 << 21, seed=21 if fiber.is_round else 22, phi_i=phi_i, resolution=RES)
+    return float(sim["energy"].sel(lobe="R").isel(mu_a=0)), float(sim["energy_stderr"].sel(lobe="R").isel(mu_a=0))
+
+
+@pytest.mark.parametrize("aspect", [0.85, 0.55])
+def test_orientation_averaged_reflection_is_the_circle_s(aspect):
+    """For a convex cross-section each surface element sees every direction equally often under
+    the width-weighted orientation average, so R is the circle's (docs/elliptical.md §3)."""
+    (e, se), (c, sc) = _r_energy(FIBER.with_(aspect=aspect), "uniform"), _r_energy(FIBER, 0.0)
+    assert abs(e - c) < 4 * math.hypot(se, sc), (e, c, se, sc)
+
+
+def test_negative_control_reflection_at_one_orientation_is_not_the_circle_s():
+    (e, se), (c, sc) = _r_energy(FIBER.with_(aspect=0.85), 0.0), _r_energy(FIBER, 0.0)
+    assert abs(e - c) > 4 * math.hypot(se, sc), (e, c, se, sc)

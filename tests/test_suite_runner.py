@@ -372,7 +372,7 @@ def test_noise_floor_scales_as_one_over_sqrt_rays_and_predicts_the_real_error():
 @pytest.mark.parametrize("args,needle", [
     (["run", "--store", "{store}", "--beta", "-1", "--no-metrics"], "beta must be >= 0"),
     (["run", "--store", "{store}", "--theta-i", "0.5,x", "--no-metrics"], "--theta-i"),
-    (["run", "--store", "{store}", "--grid", "missing.toml", "--no-metrics"], "neither a named grid (paper, ggx) nor a grid file"),
+    (["run", "--store", "{store}", "--grid", "missing.toml", "--no-metrics"], "neither a named grid (paper, ggx, elliptical) nor a grid file"),
     (["run", "--store", "{store}", "--rays", "1e7", *CLI_AXES, "--no-metrics"], "another grid or ray count"),
     (["run", "--store", "{store}", "--rays", "0", "--no-metrics"], "--rays"),
     (["run", "--store", "{store}", "--rays", str(RAYS), *CLI_AXES, "--scheduler", "localhost:1", "--no-metrics"],

@@ -656,8 +656,8 @@ app.add_typer(suite_app, name="suite")
 
 @suite_app.command("run")
 def suite_run(
-    grid: str = typer.Option("paper", help="'paper', 'ggx' or a grid file (.toml / .yaml: eta, beta, alpha_deg, "
-                                           "theta_i, mu_a, microfacets)"),
+    grid: str = typer.Option("paper", help="'paper', 'ggx', 'elliptical' or a grid file (.toml / .yaml: eta, beta, "
+                                           "alpha_deg, theta_i, mu_a, microfacets, aspect, phi_i)"),
     store: Path = typer.Option(..., help="the suite store (.zarr directory); an existing one is resumed"),
     eta: Optional[str] = typer.Option(None, help="replace the eta axis: comma-separated, a/b allowed (1.55/1.33)"),
     beta: Optional[str] = typer.Option(None, help="replace the beta axis"),
@@ -666,6 +666,10 @@ def suite_run(
     mu_a: Optional[str] = typer.Option(None, "--mu-a", help="replace the mu_a axis"),
     microfacets: Optional[str] = typer.Option(None, "--microfacets", help="replace the grid's microfacet "
                                               "distribution: beckmann (the paper's) or ggx"),
+    aspect: Optional[str] = typer.Option(None, "--aspect", help="replace the aspect axis (minor / major axis, "
+                                                                "0 < aspect <= 1): an elliptical grid"),
+    phi_i: Optional[str] = typer.Option(None, "--phi-i", help="replace the phi_i axis (radians from the major axis; "
+                                                              "'uniform': a twisting fiber)"),
     rays: str = typer.Option("1e7", help="paths per task (both halves together), e.g. 1e7"),
     scheduler: Optional[str] = typer.Option(None, help="tcp://HOST:PORT of an existing Dask cluster (default: a LocalCluster)"),
     workers: Optional[int] = typer.Option(None, help="LocalCluster workers (default: one per core)"),
@@ -684,6 +688,11 @@ def suite_run(
     g = sgrid.load_grid(grid)
     axes = {"eta": eta, "beta": beta, "alpha_deg": alpha_deg, "theta_i": theta_i, "mu_a": mu_a}
     g = g.subset(**{k: sgrid.parse_axis(v, "--" + k.replace("_", "-")) for k, v in axes.items() if v is not None})
+    if aspect is not None:
+        g = g.subset(aspect=sgrid.parse_axis(aspect, "--aspect"))
+    if phi_i is not None:
+        g = g.subset(phi_i=[p if p.strip().lower() == "uniform" else sgrid.parse_axis(p, "--phi-i")[0]
+                            for p in phi_i.split(",") if p.strip()] or sgrid.parse_axis("", "--phi-i"))
     if microfacets is not None:
         g = g.subset(microfacets=microfacets_option(microfacets))
     if drjit_threads is not None and drjit_threads < 1:
@@ -699,7 +708,7 @@ def suite_run(
         metrics_fn = functools.partial(metrics_fn, max_supersample=max_supersample,
                                        mu_a=None if metrics_mu_a is None else parse_floats(metrics_mu_a, "--metrics-mu-a"))
     n = parse_count(rays, "--rays")
-    typer.echo(f"grid: {g.n_tasks} tasks ({' x '.join(f'{len(getattr(g, a))} {a}' for a in sgrid.AXES)}"
+    typer.echo(f"grid: {g.n_tasks} tasks ({' x '.join(f'{len(getattr(g, a))} {a}' for a in g.task_axes + ('mu_a',))}"
                f"{'' if g.microfacets == sgrid.DEFAULT_MICROFACETS else ', ' + g.microfacets}), "
                f"{n:.3g} rays per task -> {store}")
     # run_suite asks the scheduler first, then creates (or checks) the store, before any work

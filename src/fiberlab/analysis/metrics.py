@@ -66,8 +66,8 @@ def fiber_of(sim: xr.Dataset, mu_a: Sequence[float] | None = None) -> Fiber:
     try:
         return Fiber(eta=float(a["eta"]), beta=float(a["beta"]), alpha=float(a["alpha"]),
                      mu_a=list(sim.mu_a.values) if mu_a is None else list(mu_a),
-                     # stores written before GGX existed are Beckmann
-                     microfacets=str(a.get("microfacets", "beckmann")))
+                     # stores written before GGX existed are Beckmann, before ellipses round
+                     microfacets=str(a.get("microfacets", "beckmann")), aspect=float(a.get("aspect", 1.0)))
     except KeyError as e:
         raise FiberlabError(f"the dataset lacks the attribute {e} (not a fiberlab simulation)") from None
 

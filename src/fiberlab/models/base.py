@@ -196,7 +196,7 @@ class FiberModel:
         )
         ds["energy"] = (("lobe", "mu_a"), np.einsum("lmtp,t->lm", S, g.solid_angle))
         ds.attrs.update(model=self.name, eta=self.fiber.eta, beta=self.fiber.beta, alpha=self.fiber.alpha,
-                        theta_i=float(theta_i), **self.describe())
+                        aspect=self.fiber.aspect, theta_i=float(theta_i), **self.describe())
         return ds
 
     def energies(self, theta_i: float, resolution: Sequence[int] = (800, 400)) -> dict[str, list[float]]:

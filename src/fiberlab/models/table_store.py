@@ -68,8 +68,10 @@ def cache_dir() -> Path | None:
 def file_name(kind: str, fiber, backend: str) -> str:
     """The cache file of a table: its kind, layout version and a digest of the exact fiber and backend."""
     k = _kind(kind)
-    text = repr((kind, k.version, fiber.eta.hex(), fiber.beta.hex(), fiber.alpha.hex(),
-                 tuple(float(m).hex() for m in fiber.mu_a), fiber.microfacets, backend))
+    key = (kind, k.version, fiber.eta.hex(), fiber.beta.hex(), fiber.alpha.hex(),
+           tuple(float(m).hex() for m in fiber.mu_a), fiber.microfacets, backend)
+    # an elliptical fiber's aspect joins the key; a round fiber's file keeps the name it had before
+    text = repr(key if fiber.is_round else key + (fiber.aspect.hex(),))
     return f"{kind}-v{k.version}-{hashlib.sha256(text.encode()).hexdigest()[:20]}.nc"
 
 

@@ -9,8 +9,16 @@ grid (:data:`PAPER`) is 2·10·5·11 = 1100 tasks and 15 400 simulations.
     grid = grid.subset(beta=[0.04], theta_i=[0.5, 1.0])
     for task in grid.tasks(): task.seeds          # two seeds, one per independent half
 
-A grid file (TOML or YAML) names any of ``eta``, ``beta``, ``alpha_deg``, ``theta_i``, ``mu_a`` and
-``microfacets``; a missing key takes the paper's values. Every value is validated by :class:`fiberlab.fiber.Fiber` and
+An elliptical grid (:data:`ELLIPTICAL`, ``--grid elliptical``) has two more task axes in front,
+``aspect`` (minor / major axis) and ``phi_i`` (the light's azimuth from the major axis, radians; the
+uniform orientation of a twisting fiber is the value :data:`UNIFORM_PHI_I`, +inf, which keeps the
+axis sorted floats and prints as "uniform"): its tasks are (aspect, phi_i, eta, beta, alpha,
+theta_i). A round grid (aspect 1 and phi_i 0 alone) keeps the four axes, its store layout and its
+seeds as before ellipses existed.
+
+A grid file (TOML or YAML) names any of ``eta``, ``beta``, ``alpha_deg``, ``theta_i``, ``mu_a``,
+``microfacets``, ``aspect`` and ``phi_i`` (numbers or "uniform"); a missing key takes the paper's
+values (aspect 1, phi_i 0). Every value is validated by :class:`fiberlab.fiber.Fiber` and
 :func:`fiberlab.fiber.check_theta`, so a bad grid fails before anything is simulated.
 
 Seeds derive from the task's coordinate *values* (a hash of their float64 bit patterns), never from
@@ -20,6 +28,7 @@ order, on any number of machines.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 import struct
@@ -28,12 +37,31 @@ from pathlib import Path
 from typing import Iterable, Iterator, Mapping, Sequence
 
 from ..errors import FiberlabError
-from ..fiber import Fiber, as_mu_a, check_theta, deg
+from ..fiber import Fiber, as_mu_a, check_aspect, check_theta, deg
 from ..microfacets import DISTRIBUTIONS, check_distribution
 
 #: the task axes, in the order of the store's dimensions (mu_a is tallied inside a task)
 TASK_AXES = ("eta", "beta", "alpha", "theta_i")
 AXES = TASK_AXES + ("mu_a",)
+#: the cross-section's axes of an elliptical grid, in front of TASK_AXES
+SHAPE_AXES = ("aspect", "phi_i")
+ELLIPTICAL_TASK_AXES = SHAPE_AXES + TASK_AXES
+#: the phi_i of the uniform orientation (the twisting fiber) on a grid's phi_i axis
+UNIFORM_PHI_I = math.inf
+
+
+def task_axes_of(grid: Mapping) -> tuple[str, ...]:
+    """The task axes of a grid given as its JSON table (a store's ``grid`` attribute)."""
+    return ELLIPTICAL_TASK_AXES if "aspect" in grid else TASK_AXES
+
+
+def orientation(phi_i: float):
+    """A grid's phi_i value as :func:`fiberlab.simulate` takes it (the number, or "uniform")."""
+    return "uniform" if phi_i == UNIFORM_PHI_I else float(phi_i)
+
+
+def phi_i_label(phi_i: float) -> str:
+    return "uniform" if phi_i == UNIFORM_PHI_I else f"{phi_i:.4g}"
 
 #: the paper's §2.1 grid, with alpha in degrees as the paper gives it
 PAPER_VALUES = {
@@ -43,7 +71,7 @@ PAPER_VALUES = {
     "theta_i": (0.0, 0.25, 0.5, 0.75, 1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.55),
     "mu_a": (0.0, 0.003, 0.006, 0.015, 0.03, 0.06, 0.12, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0),
 }
-FILE_KEYS = ("eta", "beta", "alpha_deg", "theta_i", "mu_a", "microfacets")
+FILE_KEYS = ("eta", "beta", "alpha_deg", "theta_i", "mu_a", "microfacets", "aspect", "phi_i")
 #: the microfacet distribution of a grid that names none (the paper's)
 DEFAULT_MICROFACETS = DISTRIBUTIONS[0]
 
@@ -60,7 +88,7 @@ def _axis(name: str, values) -> tuple[float, ...]:
             f = float(v)
         except (TypeError, ValueError):
             raise FiberlabError(f"{name}: expected numbers, got {v!r}") from None
-        if not math.isfinite(f):
+        if not math.isfinite(f) and not (name == "phi_i" and f == UNIFORM_PHI_I):
             raise FiberlabError(f"{name}: values must be finite, got {v!r}")
         vals.append(f)
     if not vals:
@@ -78,18 +106,25 @@ def _axis(name: str, values) -> tuple[float, ...]:
             Fiber(alpha=v)
         elif name == "theta_i":
             check_theta("theta_i", v)
+        elif name == "aspect":
+            check_aspect(v)
     if name == "mu_a":
         as_mu_a(out)
     return out
 
 
 def task_seed(coords: Mapping[str, float], half: int) -> int:
-    """The seed of one half (0 or 1) of the task at ``coords`` (eta, beta, alpha, theta_i).
+    """The seed of one half (0 or 1) of the task at ``coords`` (eta, beta, alpha, theta_i; an
+    elliptical task's also aspect and phi_i, under their own prefix).
 
     SHA-256 of the coordinates' float64 bit patterns and the half number, folded to 63 bits: a
     function of the values alone (not of indices, grid or order), so a task re-run anywhere gives
     the same paths; the two halves of a task are independent streams."""
-    key = b"fiberlab-suite-v1" + struct.pack("<4dB", *(float(coords[a]) for a in TASK_AXES), int(half))
+    if "aspect" in coords:
+        key = b"fiberlab-suite-elliptical-v1" + struct.pack(
+            "<6dB", *(float(coords[a]) for a in ELLIPTICAL_TASK_AXES), int(half))
+    else:
+        key = b"fiberlab-suite-v1" + struct.pack("<4dB", *(float(coords[a]) for a in TASK_AXES), int(half))
     return int.from_bytes(hashlib.sha256(key).digest()[:8], "little") >> 1
 
 
@@ -97,20 +132,32 @@ def task_seed(coords: Mapping[str, float], half: int) -> int:
 class Task:
     """One trace of the suite: its position in the grid and its coordinate values."""
 
-    index: tuple[int, int, int, int]          # into eta, beta, alpha, theta_i
+    index: tuple[int, ...]                    # into the task axes: (aspect, phi_i,) eta, beta, alpha, theta_i
     eta: float
     beta: float
     alpha: float
     theta_i: float
     microfacets: str = DEFAULT_MICROFACETS
+    aspect: float = 1.0
+    phi_i: float = 0.0                        # UNIFORM_PHI_I: the uniform orientation
+
+    @property
+    def axes(self) -> tuple[str, ...]:
+        """The task axes of its grid (an elliptical grid's task has six indices)."""
+        return ELLIPTICAL_TASK_AXES if len(self.index) == len(ELLIPTICAL_TASK_AXES) else TASK_AXES
 
     @property
     def coords(self) -> dict[str, float]:
-        return {"eta": self.eta, "beta": self.beta, "alpha": self.alpha, "theta_i": self.theta_i}
+        return {a: getattr(self, a) for a in self.axes}
+
+    @property
+    def orientation(self):
+        """phi_i as :func:`fiberlab.simulate` takes it."""
+        return orientation(self.phi_i)
 
     @property
     def key(self) -> str:
-        """The marker name: ``<ie>-<ib>-<ia>-<it>``."""
+        """The marker name: ``<ie>-<ib>-<ia>-<it>`` (an elliptical grid's ``<ic>-<io>-<ie>-<ib>-<ia>-<it>``)."""
         return "-".join(str(i) for i in self.index)
 
     @property
@@ -119,11 +166,12 @@ class Task:
         return task_seed(self.coords, 0), task_seed(self.coords, 1)
 
     def fiber(self) -> Fiber:
-        return Fiber(eta=self.eta, beta=self.beta, alpha=self.alpha, microfacets=self.microfacets)
+        return Fiber(eta=self.eta, beta=self.beta, alpha=self.alpha, microfacets=self.microfacets, aspect=self.aspect)
 
     def describe(self) -> str:
         tail = "" if self.microfacets == DEFAULT_MICROFACETS else f" {self.microfacets}"
-        return (f"eta={self.eta:g} beta={self.beta:g} alpha={math.degrees(self.alpha):+g}° "
+        head = "" if self.axes == TASK_AXES else f"aspect={self.aspect:g} phi_i={phi_i_label(self.phi_i)} "
+        return (f"{head}eta={self.eta:g} beta={self.beta:g} alpha={math.degrees(self.alpha):+g}° "
                 f"theta_i={self.theta_i:g}{tail}")
 
 
@@ -139,62 +187,85 @@ class SuiteGrid:
     theta_i: tuple[float, ...]
     mu_a: tuple[float, ...]
     microfacets: str = DEFAULT_MICROFACETS
+    aspect: tuple[float, ...] = (1.0,)
+    phi_i: tuple[float, ...] = (0.0,)
 
     def __post_init__(self):
-        for name in AXES:
+        for name in AXES + SHAPE_AXES:
             object.__setattr__(self, name, _axis(name, getattr(self, name)))
         object.__setattr__(self, "microfacets", check_distribution(self.microfacets))
 
     @property
-    def shape(self) -> tuple[int, int, int, int]:
+    def is_elliptical(self) -> bool:
+        """Whether the grid has cross-section axes (any aspect or phi_i but the round fiber's 1 and 0)."""
+        return self.aspect != (1.0,) or self.phi_i != (0.0,)
+
+    @property
+    def task_axes(self) -> tuple[str, ...]:
+        return ELLIPTICAL_TASK_AXES if self.is_elliptical else TASK_AXES
+
+    @property
+    def shape(self) -> tuple[int, ...]:
         """Number of values on each task axis."""
-        return tuple(len(getattr(self, a)) for a in TASK_AXES)
+        return tuple(len(getattr(self, a)) for a in self.task_axes)
 
     @property
     def n_tasks(self) -> int:
         return math.prod(self.shape)
 
     def tasks(self) -> Iterator[Task]:
-        """Every task, in grid order (eta slowest, theta_i fastest)."""
-        for ie, e in enumerate(self.eta):
-            for ib, b in enumerate(self.beta):
-                for ia, a in enumerate(self.alpha):
-                    for it, t in enumerate(self.theta_i):
-                        yield Task((ie, ib, ia, it), e, b, a, t, self.microfacets)
+        """Every task, in grid order (the first axis slowest, theta_i fastest)."""
+        for index in itertools.product(*(range(n) for n in self.shape)):
+            yield self.task(index)
 
     def task(self, index: Sequence[int]) -> Task:
-        ie, ib, ia, it = (int(i) for i in index)
-        for i, n, a in zip((ie, ib, ia, it), self.shape, TASK_AXES):
+        index = tuple(int(i) for i in index)
+        axes = self.task_axes
+        if len(index) != len(axes):
+            raise FiberlabError(f"task index {index} does not have one entry per task axis ({', '.join(axes)})")
+        for i, n, a in zip(index, self.shape, axes):
             if not 0 <= i < n:
-                raise FiberlabError(f"task index {tuple(index)} is outside the grid ({a} has {n} values)")
-        return Task((ie, ib, ia, it), self.eta[ie], self.beta[ib], self.alpha[ia], self.theta_i[it], self.microfacets)
+                raise FiberlabError(f"task index {index} is outside the grid ({a} has {n} values)")
+        v = {a: getattr(self, a)[i] for a, i in zip(axes, index)}
+        return Task(index, v["eta"], v["beta"], v["alpha"], v["theta_i"], self.microfacets,
+                    v.get("aspect", 1.0), v.get("phi_i", 0.0))
 
-    def nearest_task(self, eta: float, beta: float, alpha: float, theta_i: float) -> Task:
-        """The task whose coordinates are nearest to these on each axis (alpha in radians)."""
-        index = [min(range(len(axis)), key=lambda i: abs(axis[i] - x))
-                 for axis, x in zip((self.eta, self.beta, self.alpha, self.theta_i), (eta, beta, alpha, theta_i))]
+    def nearest_task(self, eta: float, beta: float, alpha: float, theta_i: float, aspect: float = 1.0,
+                     phi_i: float = 0.0) -> Task:
+        """The task whose coordinates are nearest to these on each axis (alpha in radians; the
+        uniform orientation is nearest only to itself)."""
+        want = dict(eta=eta, beta=beta, alpha=alpha, theta_i=theta_i, aspect=aspect, phi_i=phi_i)
+
+        def distance(a, v):
+            return 0.0 if v == want[a] else abs(v - want[a]) if math.isfinite(v - want[a]) else math.inf
+        index = [min(range(len(getattr(self, a))), key=lambda i: distance(a, getattr(self, a)[i]))
+                 for a in self.task_axes]
         return self.task(index)
 
     def subset(self, **axes) -> "SuiteGrid":
         """This grid with some axes replaced (``alpha`` in radians or ``alpha_deg`` in degrees) and,
         with ``microfacets``, another distribution; ``None`` keeps an axis."""
         microfacets = axes.pop("microfacets", None) or self.microfacets
+        if axes.get("phi_i") is not None:
+            axes["phi_i"] = phi_i_values(axes["phi_i"])
         if "alpha_deg" in axes:
             if axes.get("alpha") is not None:
                 raise FiberlabError("give alpha or alpha_deg, not both")
             a = axes.pop("alpha_deg")
             axes["alpha"] = None if a is None else [deg(x) for x in _axis("alpha_deg", a)]
-        unknown = set(axes) - set(AXES)
+        unknown = set(axes) - set(AXES + SHAPE_AXES)
         if unknown:
-            raise FiberlabError(f"unknown grid axis {sorted(unknown)[0]!r}; axes: {', '.join(AXES)}, alpha_deg")
-        values = {a: getattr(self, a) for a in AXES}
+            raise FiberlabError(f"unknown grid axis {sorted(unknown)[0]!r}; axes: {', '.join(AXES + SHAPE_AXES)}, "
+                                "alpha_deg")
+        values = {a: getattr(self, a) for a in AXES + SHAPE_AXES}
         values.update({k: v for k, v in axes.items() if v is not None})
         return SuiteGrid(**values, microfacets=microfacets)
 
     def to_json(self) -> str:
         """Canonical JSON (float reprs round-trip exactly): the grid's identity in a store. The
-        paper's distribution is implied, so a Beckmann grid's identity has only the five axes."""
-        d = {a: list(getattr(self, a)) for a in AXES}
+        paper's distribution is implied, so a Beckmann grid's identity has only the five axes, and a
+        round grid's has no aspect or phi_i (the uniform orientation is written Infinity)."""
+        d = {a: list(getattr(self, a)) for a in AXES + (SHAPE_AXES if self.is_elliptical else ())}
         if self.microfacets != DEFAULT_MICROFACETS:
             d["microfacets"] = self.microfacets
         return json.dumps(d, sort_keys=True)
@@ -202,7 +273,25 @@ class SuiteGrid:
     @classmethod
     def from_json(cls, text: str) -> "SuiteGrid":
         d = json.loads(text)
-        return cls(**{a: d[a] for a in AXES}, microfacets=d.get("microfacets", DEFAULT_MICROFACETS))
+        shape = {a: d[a] for a in SHAPE_AXES if a in d}
+        return cls(**{a: d[a] for a in AXES}, microfacets=d.get("microfacets", DEFAULT_MICROFACETS), **shape)
+
+
+def phi_i_values(values) -> list:
+    """A phi_i axis from numbers and "uniform" (the uniform orientation, UNIFORM_PHI_I)."""
+    if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
+        values = [values]
+    out = []
+    for v in values:
+        if isinstance(v, str) and v.strip().lower() == "uniform":
+            out.append(UNIFORM_PHI_I)
+        elif isinstance(v, float) and v == UNIFORM_PHI_I:
+            out.append(v)
+        else:
+            if isinstance(v, str):
+                raise FiberlabError(f"phi_i: expected numbers or 'uniform', got {v!r}")
+            out.append(v)
+    return out
 
 
 def from_values(values: Mapping[str, object], source: str = "grid") -> SuiteGrid:
@@ -211,11 +300,12 @@ def from_values(values: Mapping[str, object], source: str = "grid") -> SuiteGrid
     unknown = set(values) - set(FILE_KEYS)
     if unknown:
         raise FiberlabError(f"{source}: unknown key {sorted(unknown)[0]!r}; allowed: {', '.join(FILE_KEYS)}")
-    v = {k: values.get(k, PAPER_VALUES[k]) for k in FILE_KEYS if k != "microfacets"}
+    v = {k: values.get(k, PAPER_VALUES[k]) for k in FILE_KEYS if k in PAPER_VALUES}
     try:
         alpha = [deg(x) for x in _axis("alpha_deg", v["alpha_deg"])]
         return SuiteGrid(eta=v["eta"], beta=v["beta"], alpha=alpha, theta_i=v["theta_i"], mu_a=v["mu_a"],
-                         microfacets=values.get("microfacets", DEFAULT_MICROFACETS))
+                         microfacets=values.get("microfacets", DEFAULT_MICROFACETS),
+                         aspect=values.get("aspect", (1.0,)), phi_i=phi_i_values(values.get("phi_i", (0.0,))))
     except FiberlabError as e:
         raise FiberlabError(f"{source}: {e}") from None
 
@@ -224,8 +314,14 @@ def from_values(values: Mapping[str, object], source: str = "grid") -> SuiteGrid
 PAPER = from_values({}, "paper")
 #: the paper's theta_i x beta x alpha for GGX fibers at eta 1.55 and three absorptions: 550 traces
 GGX = from_values({"eta": [1.55], "mu_a": [0.0, 0.25, 1.0], "microfacets": "ggx"}, "ggx")
+#: elliptical fibers: aspect 1, 0.85, 0.7, 0.55 x phi_i 0, pi/4, pi/2, uniform x a thinned paper grid
+#: (eta 1.55; beta 0.02, 0.08, 0.3; alpha -2, +2 deg; theta_i 0.25, 0.75, 1.2; mu_a 0, 0.25, 1):
+#: 288 traces (docs/elliptical.md)
+ELLIPTICAL = from_values({"aspect": [1.0, 0.85, 0.7, 0.55], "phi_i": [0.0, math.pi / 4, math.pi / 2, "uniform"],
+                          "eta": [1.55], "beta": [0.02, 0.08, 0.3], "alpha_deg": [-2.0, 2.0],
+                          "theta_i": [0.25, 0.75, 1.2], "mu_a": [0.0, 0.25, 1.0]}, "elliptical")
 #: the grids `--grid` names
-NAMED = {"paper": PAPER, "ggx": GGX}
+NAMED = {"paper": PAPER, "ggx": GGX, "elliptical": ELLIPTICAL}
 
 
 def load_grid(spec: str | Path) -> SuiteGrid:
@@ -257,10 +353,10 @@ def load_grid(spec: str | Path) -> SuiteGrid:
     except Exception as e:  # syntax errors of either format: say where
         raise FiberlabError(f"{path}: cannot parse ({type(e).__name__}: {e})".replace("\n", " ")) from None
     if not isinstance(data, dict):
-        raise FiberlabError(f"{path}: expected a table of axes (eta, beta, alpha_deg, theta_i, mu_a, microfacets)")
+        raise FiberlabError(f"{path}: expected a table of axes ({', '.join(FILE_KEYS)})")
     if not data:                        # missing keys take the paper's values: an empty file is not a grid
-        raise FiberlabError(f"{path}: the grid file names no axis (eta, beta, alpha_deg, theta_i, mu_a, "
-                            "microfacets); for the paper's whole grid use --grid paper")
+        raise FiberlabError(f"{path}: the grid file names no axis ({', '.join(FILE_KEYS)}); for the paper's "
+                            "whole grid use --grid paper")
     return from_values(data, str(path))
 
 
@@ -284,5 +380,6 @@ def parse_axis(text: str, name: str) -> list[float]:
     return out
 
 
-__all__ = ["SuiteGrid", "Task", "PAPER", "GGX", "NAMED", "DEFAULT_MICROFACETS", "PAPER_VALUES", "TASK_AXES", "AXES", "load_grid", "from_values",
-           "task_seed", "parse_axis"]
+__all__ = ["SuiteGrid", "Task", "PAPER", "GGX", "ELLIPTICAL", "NAMED", "DEFAULT_MICROFACETS", "PAPER_VALUES",
+           "TASK_AXES", "AXES", "SHAPE_AXES", "ELLIPTICAL_TASK_AXES", "UNIFORM_PHI_I", "task_axes_of", "orientation",
+           "phi_i_label", "phi_i_values", "load_grid", "from_values", "task_seed", "parse_axis"]

@@ -7,6 +7,10 @@ row per alpha; the headline table (median / mean error per model and lobe, and h
 better than deon2011 and than the best-fit separable reference by more than the noise floor); the
 run's provenance. A figure whose grid point is not in the store (or not done) is replaced by a
 visible note.
+
+A store of an elliptical grid (docs/elliptical.md) is reported per cross-section: the headline
+numbers of every (aspect, phi_i) in one table and each one's error maps, each computed on that
+slice of the store exactly as a round store's; the paper's figures (round fibers) are left out.
 """
 from __future__ import annotations
 
@@ -24,6 +28,7 @@ from ..errors import FiberlabError
 from ..grid import LOBES, LatLong
 from ..special import TINY_DENOMINATOR
 from . import store as _store
+from .grid import ELLIPTICAL_TASK_AXES, phi_i_label
 
 __all__ = ["open_suite", "task_sim", "build_report", "headline_table", "BEATS_SIGMAS"]
 
@@ -497,7 +502,7 @@ def provenance(ds, status) -> Section:
     counts: dict[str, int] = {}
     for mk in status.values():
         counts[mk.get("status", "?")] = counts.get(mk.get("status", "?"), 0) + 1
-    total = int(np.prod([ds.sizes[d] for d in ("eta", "beta", "alpha", "theta_i")]))
+    total = int(np.prod([ds.sizes[d] for d in ELLIPTICAL_TASK_AXES if d in ds.dims]))
     done = [mk for mk in status.values() if mk.get("status") == "done"]
     hosts = sorted({str(mk.get("host", "?")) for mk in done})
     versions = sorted({str(mk.get("version", "?")) for mk in done})
@@ -516,6 +521,8 @@ def provenance(ds, status) -> Section:
                       f"α° {[round(math.degrees(a), 3) for a in ds.alpha.values]}, θi {list(map(float, ds.theta_i.values))}, "
                       f"μa {list(map(float, ds.mu_a.values))}"),
              ("microfacets", _store.store_microfacets(ds.attrs)),
+             *([("cross-sections", f"aspect {list(map(float, ds.aspect.values))}, φi "
+                                   f"{[phi_i_label(float(p)) for p in ds.phi_i.values]}")] if "aspect" in ds.dims else []),
              ("report written", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))]
     sec.html = "<table>" + "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in items) + "</table>"
     return sec
@@ -546,6 +553,55 @@ def _render(sections: list[Section], title: str) -> str:
     return "\n".join(parts)
 
 
+def cross_sections(ds: xr.Dataset, status: dict):
+    """[(label, folder, slice Dataset, its status keyed as a round store's)] of an elliptical store,
+    one per (aspect, phi_i)."""
+    out = []
+    for c, aspect in enumerate(ds.aspect.values):
+        for o, phi in enumerate(ds.phi_i.values):
+            prefix = f"{c}-{o}-"
+            sub = {k[len(prefix):]: m for k, m in status.items() if k.startswith(prefix)}
+            label = f"aspect {float(aspect):g}, φi {phi_i_label(float(phi))}"
+            out.append((label, f"aspect{float(aspect):g}_phi{phi_i_label(float(phi))}", ds.isel(aspect=c, phi_i=o), sub))
+    return out
+
+
+def cross_section_table(ds, status) -> Section:
+    """The headline numbers of every cross-section of an elliptical store, one row per (aspect,
+    phi_i, model)."""
+    sec = Section("Headline numbers per cross-section",
+                  "Per aspect and orientation φi (uniform: the twisting fiber), over its done tasks and absorption "
+                  f"values with metrics where the simulation puts at least {HEADLINE_MIN_ENERGY:g} of the power into "
+                  "the lobe: the median relative L1 error, and the fraction of lobe energies within "
+                  f"{ENERGY_REL_TOL:.0%} + {ENERGY_ABS_TOL:g}. The round models see no aspect: on ellipses they are "
+                  "scored as a circular approximation; fiberlab2026's table on an ellipse is the twisting fiber's.")
+    rows = ["<table><tr><th>cross-section</th><th>model</th>"
+            + "".join(f"<th>{l} rel L1 median</th>" for l in REPORT_LOBES)
+            + "".join(f"<th>{l} energy within</th>" for l in REPORT_LOBES) + "<th>n</th></tr>"]
+    for label, _, sub_ds, sub in cross_sections(ds, status):
+        t = headline_table(sub_ds, sub)
+        for model, per in t["models"].items():
+            e = t["energy"][model]
+            rows.append(f"<tr><td>{html.escape(label)}</td><td>{html.escape(model)}</td>"
+                        + "".join(f"<td>{per[l][0]:.3f}</td>" for l in REPORT_LOBES)
+                        + "".join(f"<td>{e[l][1]:.0%}</td>" for l in REPORT_LOBES)
+                        + f"<td>{per['total'][2]}</td></tr>")
+    rows.append("</table>")
+    sec.html = "\n".join(rows)
+    return sec
+
+
+def cross_section_heatmaps(ds, status, out: Path) -> Section:
+    """Each cross-section's error maps (:func:`heatmaps` on its slice), in a folder of its own."""
+    sec = Section("Error maps per cross-section", "As a round store's error maps, for every (aspect, φi).")
+    for label, folder, sub_ds, sub in cross_sections(ds, status):
+        (out / folder).mkdir()
+        part = heatmaps(sub_ds, sub, out / folder)
+        sec.notes += [f"{label}: {n}" for n in part.notes]
+        sec.images += [(f"{folder}/{f}", f"{label}: {c}") for f, c in part.images]
+    return sec
+
+
 def build_report(store, out_dir, progress: Callable[[int, int], None] | None = None,
                  fig7_samples: int = FIG7_SAMPLES, overwrite: bool = False) -> Path:
     """Write ``out_dir``/index.html and its PNGs from the suite store ``store``; returns the page.
@@ -561,6 +617,10 @@ def build_report(store, out_dir, progress: Callable[[int, int], None] | None = N
                              hint="overwrite=True")
     with atomic_output(out_final, directory=True) as out:
         steps = [
+            ("table", lambda: cross_section_table(ds, status)),
+            ("error maps", lambda: cross_section_heatmaps(ds, status, out)),
+            ("provenance", lambda: provenance(ds, status)),
+        ] if "aspect" in ds.dims else [
             ("Fig. 2", lambda: fig_lobes(ds, status, out, 2, "R", 0.08, (4.0, -4.0), (0.5,),
                                          "R lobe: MC | nonsep | deon2011; η = 1.55, β = 0.08, θi = 0.5, α = +4° (top) and −4°.")),
             ("Fig. 3", lambda: fig_lobes(ds, status, out, 3, "TT", 0.04, (-2.0,), (0.0, 0.5, 1.0, 1.4),

@@ -118,8 +118,8 @@ def simulate_task(task: Task, mu_a, rays: int) -> tuple[dict, float]:
     seed_a, seed_b = task.seeds
     fiber = task.fiber()
     t0 = time.perf_counter()
-    half_a = simulate(fiber, task.theta_i, rays=n_a, seed=seed_a, mu_a=mu_a)
-    half_b = simulate(fiber, task.theta_i, rays=n_b, seed=seed_b, mu_a=mu_a)
+    half_a = simulate(fiber, task.theta_i, rays=n_a, seed=seed_a, mu_a=mu_a, phi_i=task.orientation)
+    half_b = simulate(fiber, task.theta_i, rays=n_b, seed=seed_b, mu_a=mu_a, phi_i=task.orientation)
     seconds = time.perf_counter() - t0
     order = ("mu_a", "lobe", "theta_o", "phi")
     S_a = half_a["S"].transpose(*order).values
@@ -344,7 +344,7 @@ def _finished(marker: dict, kind: str) -> bool:
 
 
 def fiber_groups(jobs, min_groups: int = 1) -> list[tuple[str, list[Task]]]:
-    """The jobs grouped by kind and fiber (eta, beta, alpha), in their order: a worker runs one
+    """The jobs grouped by kind and fiber (every task axis but theta_i), in their order: a worker runs one
     fiber's traces one after another, so the fiber's kernels and per-fiber state (compiled and built
     at its first trace: 1-9 CPU-s per fiber, docs/benchmarks.md) serve its other traces instead of
     being built again by every worker that meets the fiber. A fiber's group is split into pieces of
@@ -353,7 +353,7 @@ def fiber_groups(jobs, min_groups: int = 1) -> list[tuple[str, list[Task]]]:
     size = max(1, len(jobs) // max(1, int(min_groups)))
     groups: dict[tuple, list[Task]] = {}
     for kind, task in jobs:
-        groups.setdefault((kind, task.index[:3]), []).append(task)
+        groups.setdefault((kind, task.index[:-1]), []).append(task)     # all but theta_i: the fiber
     return [(kind, tasks[i:i + size]) for (kind, _), tasks in groups.items() for i in range(0, len(tasks), size)]
 
 

@@ -44,7 +44,7 @@ from ..analysis.measures import LOBES_TOTAL, MEASURES
 from ..analysis.metrics import MODELS, scored_models  # the store's `model` coordinate, fixed at creation
 from ..grid import DEFAULT_RESOLUTION, LOBES, LatLong
 from ..simulator.tracer import RANDOM_STREAMS
-from .grid import DEFAULT_MICROFACETS, TASK_AXES, SuiteGrid, Task
+from .grid import DEFAULT_MICROFACETS, SHAPE_AXES, SuiteGrid, Task, orientation, task_axes_of
 
 KIND = "fiberlab-suite"
 MARKERS = "tasks"
@@ -78,8 +78,9 @@ def _compressor():
 def _coords(grid: SuiteGrid) -> dict:
     from ..simulator import LOSS_CAUSES
 
+    shape = {a: list(getattr(grid, a)) for a in SHAPE_AXES} if grid.is_elliptical else {}
     return {
-        "eta": list(grid.eta), "beta": list(grid.beta), "alpha": list(grid.alpha),
+        **shape, "eta": list(grid.eta), "beta": list(grid.beta), "alpha": list(grid.alpha),
         "theta_i": list(grid.theta_i), "mu_a": list(grid.mu_a),
         "lobe": list(LOBES), "lobe_total": list(LOBES_TOTAL), "measure": list(MEASURES),
         "model": list(scored_models()), "cause": list(LOSS_CAUSES),
@@ -97,15 +98,19 @@ def _skeleton(grid: SuiteGrid, rays: int) -> tuple[xr.Dataset, dict]:
     sizes = {k: len(v) for k, v in coords.items()}
     data, encoding = {}, {}
     for name, dims, dtype in VARIABLES:
-        full_dims = TASK_AXES + dims
+        full_dims = grid.task_axes + dims
         shape = tuple(sizes[d] for d in full_dims)
-        chunks = (1,) * len(TASK_AXES) + tuple(sizes[d] for d in dims)
+        chunks = (1,) * len(grid.task_axes) + tuple(sizes[d] for d in dims)
         fill = 0 if np.issubdtype(dtype, np.integer) else np.nan
         data[name] = (full_dims, da.full(shape, fill, dtype=dtype, chunks=chunks))
         encoding[name] = {"chunks": chunks, "compressors": [_compressor()],
                           "_FillValue": None if fill == 0 else np.nan}
     ds = xr.Dataset(data, coords=coords)
     ds["alpha"].attrs.update(units="rad", long_name="scale tilt")
+    if grid.is_elliptical:
+        ds["aspect"].attrs.update(long_name="minor / major axis of the cross-section")
+        ds["phi_i"].attrs.update(units="rad", long_name="azimuth of the light from the major axis; "
+                                                        "inf: uniform orientation (a twisting fiber)")
     ds["S"].attrs.update(units="1/sr", long_name="scattering function, both halves combined")
     ds["noise"].attrs.update(long_name="Monte Carlo noise floor of each measure (two independent halves)")
     ds["metrics"].attrs.update(long_name="model vs simulation, per measure (NaN until computed)")
@@ -209,7 +214,7 @@ def create_store(path, grid: SuiteGrid, rays: int) -> Path:
 def _describe_grid(grid_json) -> str:
     try:
         d = json.loads(grid_json)
-        axes = " x ".join(f"{len(d[a])} {a}" for a in TASK_AXES + ("mu_a",))
+        axes = " x ".join(f"{len(d[a])} {a}" for a in task_axes_of(d) + ("mu_a",))
         return f"{axes}, {d.get('microfacets', DEFAULT_MICROFACETS)} microfacets"
     except (TypeError, ValueError, KeyError):
         return "unknown grid"
@@ -281,13 +286,14 @@ def task_status(path, check: bool = True) -> dict[str, dict]:
     grid = store_grid(path)
     inventoried = bool(_suite_attrs(Path(path)).get(INVENTORY_ATTR))
     out = {}
-    shape = [len(grid[a]) for a in TASK_AXES]
+    axes = task_axes_of(grid)
+    shape = [len(grid[a]) for a in axes]
     for idx in np.ndindex(*shape):
         key = "-".join(str(i) for i in idx)
         m = read_marker(path, key)
         if m is None:
             m = {"status": "pending", "metrics": False,
-                 "coords": {a: grid[a][i] for a, i in zip(TASK_AXES, idx)}}
+                 "coords": {a: grid[a][i] for a, i in zip(axes, idx)}}
         elif check and m.get("status") == "done" and (inventoried or "chunks" in m):
             bad = damaged_chunks(path, m)
             if bad:
@@ -361,7 +367,7 @@ def _chunk_file(group, name: str, index) -> str:
     every per-task variable has one chunk per task, whole along its other dimensions."""
     arr = group[name]
     sep = getattr(arr.metadata, "dimension_separator", ".") or "."
-    rest = (0,) * (len(arr.shape) - len(TASK_AXES))
+    rest = (0,) * (len(arr.shape) - len(index))           # index: one entry per task axis
     return f"{name}/" + sep.join(str(int(i)) for i in (*index, *rest))
 
 
@@ -382,8 +388,8 @@ def write_task(path, index, arrays: Mapping[str, np.ndarray]) -> dict[str, dict]
             continue
         arr = group[name]
         value = np.asarray(arrays[name], dtype=_DTYPES[name])
-        if value.shape != arr.shape[len(TASK_AXES):]:
-            raise FiberlabError(f"{name}: expected shape {arr.shape[len(TASK_AXES):]}, got {value.shape}")
+        if value.shape != arr.shape[len(sel):]:
+            raise FiberlabError(f"{name}: expected shape {arr.shape[len(sel):]}, got {value.shape}")
         arr[sel] = value
         rel = _chunk_file(group, name, sel)
         inventory[name] = {"file": rel, **integrity.file_digest(Path(path) / rel)}
@@ -395,11 +401,12 @@ def task_simulation(path, index) -> xr.Dataset:
     lobe, mu_a, theta_o, phi; energy (lobe, mu_a); attrs eta, beta, alpha, theta_i, rays, seed, ...),
     read from the store, i.e. at the store's float32 precision of S."""
     ds = open_store(path)
-    sel = dict(zip(TASK_AXES, (int(i) for i in index)))
+    axes = task_axes_of(store_grid(path))
+    sel = dict(zip(axes, (int(i) for i in index)))
     t = ds[["S", "energy", "energy_stderr", "loss", "total_stderr", "rays", "seed", "seconds"]].isel(sel).load()
     return simulation_dataset(
         {k: t[k].values for k in ("S", "energy", "energy_stderr", "loss", "total_stderr")},
-        coords={a: float(t[a]) for a in TASK_AXES}, mu_a=ds["mu_a"].values,
+        coords={a: float(t[a]) for a in axes}, mu_a=ds["mu_a"].values,
         rays=int(t["rays"]), seed=int(t["seed"]), seconds=float(t["seconds"]),
         microfacets=store_microfacets(ds.attrs))
 
@@ -436,7 +443,8 @@ def simulation_dataset(arrays: Mapping[str, np.ndarray], coords: Mapping[str, fl
     )
     ds["S"].attrs.update(units="1/sr", long_name="scattering function S(theta_i, theta_o, phi)")
     ds.attrs.update(kind="simulation", eta=float(coords["eta"]), beta=float(coords["beta"]),
-                    alpha=float(coords["alpha"]), microfacets=microfacets, theta_i=float(coords["theta_i"]), rays=int(rays),
+                    alpha=float(coords["alpha"]), microfacets=microfacets, aspect=float(coords.get("aspect", 1.0)),
+                    phi_i=orientation(float(coords.get("phi_i", 0.0))), theta_i=float(coords["theta_i"]), rays=int(rays),
                     seed=int(seed), version=__version__, seconds=float(seconds), backend="llvm",
                     source="suite")
     return ds

@@ -6,7 +6,8 @@ Node k is ``fl.simulate(fiber, theta[k], rays, seed + k, resolution=(2, PROFILE_
 tally ``fl.simulate(fiber with the one channel shape_mu_a, theta[k], shape_rays, shape_seed(k),
 resolution=(SHAPE_PHI, SHAPE_THETA))``, bit for bit, whichever nodes share a wavefront of
 :func:`fiberlab.simulator.simulate_incidences`: a table is a fixed, reproducible function of the
-material (docs/fiberlab2026.md §1.1).
+material (docs/fiberlab2026.md §1.1). An elliptical fiber's nodes are simulated averaged over its
+orientation (``phi_i="uniform"``: the twisting fiber, docs/elliptical.md).
 
     table = build_table(fiber)                 # the complete table (64-80 nodes, about a second)
     fl.save(table.to_dataset(), "brown.nc")    # a file the model, the plugin and C++ read
@@ -25,6 +26,7 @@ from ..models.fiberlab2026.table import (ENERGY_SEED, FITTED_GEOMETRY, PROFILE_B
                                          RAYS_PER_NODE, SHAPE_BINS, SHAPE_MIN_POWER, SHAPE_PHI, SHAPE_RAYS,
                                          SHAPE_THETA, FiberLab2026Table, fill_bins)
 from ..simulator import simulate_incidences
+from ..simulator.tracer import UNIFORM_ORIENTATION
 
 __all__ = ["build_table", "shape_fiber"]
 
@@ -32,6 +34,12 @@ __all__ = ["build_table", "shape_fiber"]
 def shape_fiber(table: FiberLab2026Table) -> Fiber:
     """The fiber of the shape tally: the table's with the single channel ``table.shape_mu_a``."""
     return table.fiber.with_(mu_a=[table.shape_mu_a])
+
+
+def orientation_of(fiber: Fiber):
+    """The ``phi_i`` a table of ``fiber`` is measured at: the round fiber has none (0), an
+    elliptical one is averaged over its orientation ("uniform")."""
+    return 0.0 if fiber.is_round else UNIFORM_ORIENTATION
 
 
 def build_table(fiber: Fiber, *, rays: int = RAYS_PER_NODE, shape_rays: int = SHAPE_RAYS, seed: int = ENERGY_SEED,
@@ -47,8 +55,9 @@ def build_table(fiber: Fiber, *, rays: int = RAYS_PER_NODE, shape_rays: int = SH
     backend = _backend.plain(backend)
     t0 = time.perf_counter()
     thetas = [float(tab.theta[k]) for k in todo]
+    phi_i = orientation_of(tab.fiber)
     ds = simulate_incidences(tab.fiber, thetas, rays=tab.rays, seeds=[tab.seed + k for k in todo],
-                             resolution=(2, PROFILE_BINS), backend=backend)
+                             resolution=(2, PROFILE_BINS), backend=backend, phi_i=phi_i)
     energy, stderr, loss = ds["energy"].values, ds["energy_stderr"].values, ds["loss"].values
     S = ds["S"].values                                       # (node, lobe, channel, theta, phi)
     for j, k in enumerate(todo):
@@ -57,7 +66,7 @@ def build_table(fiber: Fiber, *, rays: int = RAYS_PER_NODE, shape_rays: int = SH
         tab.stderr[:, :, k] = stderr[j]
         tab.loss[:, k] = loss[j]
     ds = simulate_incidences(shape_fiber(tab), thetas, rays=tab.shape_rays, seeds=[tab.shape_seed(k) for k in todo],
-                             resolution=(SHAPE_PHI, SHAPE_THETA), backend=backend)
+                             resolution=(SHAPE_PHI, SHAPE_THETA), backend=backend, phi_i=phi_i)
     S = ds["S"].values[:, :, 0]                              # (node, lobe, theta, phi)
     for j, k in enumerate(todo):
         _shape_moments(tab, k, S[j])

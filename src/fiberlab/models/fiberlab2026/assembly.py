@@ -42,6 +42,10 @@ class DenseTables:
         self.variances = dict(variances)
         self.trt_variance = self.variances[2]
         self.Float, self.F64 = Float, F64
+        #: TRT's azimuthal profile: d'Eon's N_TRT times the tallied ratio on the round fiber; the
+        #: tallied density itself (as TT's) on an elliptical one, whose TRT caustics lie outside
+        #: N_TRT's support (docs/elliptical.md §4)
+        self.tallied_trt = not self.fiber.is_round
         self._weights = None
         self._shape_dense = None
         self._node_geom = None
@@ -123,7 +127,7 @@ class DenseTables:
                 out[p, c] = 0.5 * (np.asarray(a[c], dtype=np.float64).reshape(H.shape) * ws).sum(axis=1)
         shapes = self.shape_tables(t) if shapes is None else shapes
         out[1] = 1.0
-        out[2] = shapes["Z2"]
+        out[2] = 1.0 if self.tallied_trt else shapes["Z2"]
         return out
 
     @property
@@ -162,7 +166,9 @@ class DenseTables:
           theta_d,TRT (channels averaged, each normalised; at most RATIO_MAX; bins where N_TRT
           holds < RATIO_SUPPORT of the tallied power take their neighbours'; 1 without the lobe);
         * ``"Z2"`` (channel, len(theta_i)): int N_TRT ratio dphi per channel (SHAPE_PHI x RATIO_SUB
-          columns, each N's exact column integral by the h-quadrature times the ratio at its centre).
+          columns, each N's exact column integral by the h-quadrature times the ratio at its centre);
+        * ``"n2"``: TRT's tallied azimuthal density, as ``"n1"`` (what an elliptical fiber's TRT
+          reads instead of N_TRT x ratio2: :attr:`tallied_trt`).
         """
         f = self.fiber
         t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
@@ -179,6 +185,8 @@ class DenseTables:
         width = math.pi / SHAPE_BINS
         pw = power[0].T
         out["n1"] = np.where(np.isfinite(pw), np.nan_to_num(pw) / (2.0 * width), 0.5 / math.pi)
+        pw = power[1].T
+        out["n2"] = np.where(np.isfinite(pw), np.nan_to_num(pw) / (2.0 * width), 0.5 / math.pi)
         # TRT: d'Eon's N at theta_d,TRT on fine columns (exact column integrals), its bin powers
         n_cols = SHAPE_PHI * RATIO_SUB
         td = self.profile_theta_d(t)[2]

@@ -89,8 +89,8 @@ def shaped_image(model, theta_i: float, g: LatLong, k: int, E: np.ndarray) -> di
         if k > 1:
             norm = (Mbar * d_sin[:, None]).sum(axis=0)
             Mbar = np.where(norm > TINY_DENOMINATOR, Mbar / np.maximum(norm, TINY_DENOMINATOR), 0.0)
-        if p == 1:
-            n = [bin_profile(shapes["n1"][0], a_phi)] * n_mu
+        if p == 1 or model.dense.tallied_trt:
+            n = [bin_profile(shapes[f"n{p}"][0], a_phi)] * n_mu
             Z = np.ones(n_mu)
         else:
             f = model.fiber

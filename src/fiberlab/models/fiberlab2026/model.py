@@ -194,9 +194,13 @@ class FiberLab2026(ComposedModel):
             if p != 1:
                 out[p] = azimuthal_scattering_sum([(p, self.azimuthal_variance(p), None)], phi, td[p], f.eta,
                                                   list(f.mu_a), self.n_nodes)
-        n_tt, ratio = self.shape_lookup(theta_i, phi, ("n1", "ratio2"))
+        if self.dense.tallied_trt:
+            n_tt, n_trt = self.shape_lookup(theta_i, phi, ("n1", "n2"))
+            out[2] = [n_trt] * n
+        else:
+            n_tt, ratio = self.shape_lookup(theta_i, phi, ("n1", "ratio2"))
+            out[2] = [v * ratio for v in out[2]]
         out[1] = [n_tt] * n
-        out[2] = [v * ratio for v in out[2]]
         out[0] = [smooth_reflection_azimuth(phi, td[0], f.eta)] * n
         return out
 
@@ -231,13 +235,13 @@ class FiberLab2026(ComposedModel):
         return [flat[li * n_mu:(li + 1) * n_mu] for li in range(len(LOBES))]
 
     #: the rows of the kernels' shape table, in order
-    SHAPE_ROWS = ("cone1", "sd1", "cone2", "sd2", "n1", "ratio2")
+    SHAPE_ROWS = ("cone1", "sd1", "cone2", "sd2", "n1", "ratio2", "n2")
 
     def _shape_data(self, Float):
         def build():
             d = self.dense.dense_shapes
             rows = {"cone1": d[1][0], "sd1": np.sqrt(d[1][1]), "cone2": d[2][0], "sd2": np.sqrt(d[2][1]),
-                    "n1": d["n1"], "ratio2": d["ratio2"]}
+                    "n1": d["n1"], "ratio2": d["ratio2"], "n2": d["n2"]}
             data = Float(np.concatenate([rows[r].ravel() for r in self.SHAPE_ROWS]))
             dr.eval(data)
             return data

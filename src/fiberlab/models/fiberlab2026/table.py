@@ -248,7 +248,7 @@ class FiberLab2026Table:
                                       "lobe": list(LOBES), "mu_a": ("mu_a", list(f.mu_a)),
                                       "fit": [LOBES[p] for p in FITTED_GEOMETRY]})
         ds.attrs.update(kind=TABLE_KIND, table_version=TABLE_VERSION, version=__version__, eta=f.eta, beta=f.beta,
-                        alpha=f.alpha, microfacets=f.microfacets, rays=int(self.rays), shape_rays=int(self.shape_rays),
+                        alpha=f.alpha, microfacets=f.microfacets, aspect=f.aspect, rays=int(self.rays), shape_rays=int(self.shape_rays),
                         seed=int(self.seed), seconds=float(self.seconds), shape_bins=SHAPE_BINS)
         return ds
 
@@ -263,7 +263,8 @@ class FiberLab2026Table:
                                 f"reads layout {TABLE_VERSION}: build it again")
         try:
             fiber = Fiber(eta=float(a["eta"]), beta=float(a["beta"]), alpha=float(a["alpha"]),
-                          mu_a=[float(m) for m in ds["mu_a"].values], microfacets=str(a["microfacets"]))
+                          mu_a=[float(m) for m in ds["mu_a"].values], microfacets=str(a["microfacets"]),
+                          aspect=float(a.get("aspect", 1.0)))          # tables of before ellipses: round
             arrays = {name: np.asarray(ds[name].transpose(*dims).values, dtype=np.float64)
                       for name, dims in _ARRAYS.items()}
             theta = np.asarray(ds["theta_i"].values, dtype=np.float64)
@@ -279,5 +280,6 @@ class FiberLab2026Table:
         if self.fiber != fiber:
             f, g = self.fiber, fiber
             raise FiberlabError(f"{where} is for the fiber eta {f.eta:g}, beta {f.beta:g}, alpha {f.alpha:.6g}, "
-                                f"mu_a {list(f.mu_a)}, {f.microfacets}; the model's is eta {g.eta:g}, beta {g.beta:g}, "
-                                f"alpha {g.alpha:.6g}, mu_a {list(g.mu_a)}, {g.microfacets}")
+                                f"mu_a {list(f.mu_a)}, {f.microfacets}, aspect {f.aspect:g}; the model's is eta "
+                                f"{g.eta:g}, beta {g.beta:g}, alpha {g.alpha:.6g}, mu_a {list(g.mu_a)}, {g.microfacets}, "
+                                f"aspect {g.aspect:g}")
