@@ -241,6 +241,12 @@ CASES = {
     "sample-study cap huge": ["sample-study", "-o", "new.png", "--cap", "100000"],
     # render
     "render output bad suffix": RENDER + ["-o", "hair.jpg"],
+    "render aspect zero": RENDER + ["--model", "fiberlab2026", "--aspect", "0", "-o", "new.png"],
+    "render aspect nan": RENDER + ["--model", "fiberlab2026", "--aspect", "nan", "-o", "new.png"],
+    "render round model on ellipses": RENDER + ["--model", "nonsep", "--aspect", "0.7", "-o", "new.png"],
+    "render compare column aspect not a number": RENDER + ["--compare", "--models", "fiberlab2026@flat", "-o", "new.png"],
+    "render compare round column on ellipses": RENDER + ["--compare", "--models", "nonsep@0.6", "-o", "new.png"],
+    "render compare column aspect above one": RENDER + ["--compare", "--models", "fiberlab2026@1.5", "-o", "new.png"],
     "render output missing directory": RENDER + ["-o", "nodir/hair.png"],
     "render output exists": RENDER + ["-o", "exists.png"],
     "render no output": RENDER,

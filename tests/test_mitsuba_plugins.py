@@ -179,10 +179,32 @@ def test_random_and_grazing_incidence_is_finite(mi, name, n):
     ({"type": "fiberlab_huang2022", "max_order": 0}, "max_order"),
     ({"type": "fiberlab_huang2022", "energy_compensation": 1}, "energy_compensation"),
     ({"type": "fiberlab_huang2022", "beta": 0.0}, "beta"),
+    ({"type": "fiberlab_nonsep", "aspect_ratio": 0.7}, "renders round fibers"),
+    ({"type": "fiberlab_huang2022", "aspect_ratio": 0.7}, "renders round fibers"),
+    ({"type": "fiberlab_fiberlab2026", "aspect_ratio": 0.0}, "aspect_ratio"),
+    ({"type": "fiberlab_fiberlab2026", "aspect_ratio": 1.5}, "aspect_ratio"),
+    ({"type": "fiberlab_fiberlab2026", "aspect_ratio": float("nan")}, "aspect_ratio"),
 ])
 def test_bad_parameters_are_clear_errors(mi, props, message):
     with pytest.raises(Exception, match=message):
         mi.load_dict(props)
+
+
+def test_an_elliptical_fiberlab2026_plugin_is_the_library_model_of_the_twisting_fiber(mi):
+    import drjit as dr
+
+    bsdf = mi.load_dict({"type": "fiberlab_fiberlab2026", **MATERIAL, "aspect_ratio": 0.7})
+    rng = np.random.default_rng(2)
+    wi, wo = _directions(1000, rng), _directions(1000, rng)
+    si = dr.zeros(mi.SurfaceInteraction3f, wi.shape[1])
+    si.wi = mi.Vector3f(wi)
+    value = np.asarray(bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(wo)))
+    f = fl.Fiber(eta=1.55, beta=0.3, alpha=fl.deg(2.0), mu_a=[0.2, 0.5, 1.0])
+    fw = lambda m, w: (m.Float(w[1]), m.Float(w[0]), m.Float(w[2]))      # noqa: E731
+    for aspect, same in ((0.7, True), (1.0, False)):               # and the round model is another one
+        model = fl.models.get("fiberlab2026", f.with_(aspect=aspect))
+        ref = np.array([np.asarray(c) for c in model.eval(fw(model, wi), fw(model, wo))])
+        assert np.allclose(value, ref, rtol=1e-5, atol=1e-7) == same
 
 
 def test_traverse_and_update_rebuild_the_model(mi):

@@ -118,6 +118,10 @@ def theta(value: float, name: str = "--theta-i") -> float:
     return check_theta(name.lstrip("-").replace("-", "_"), value)
 
 
+ASPECT_HELP = ("minor / major axis of the fiber's cross-section, 0 < aspect <= 1 (1 = round; the round models "
+               "ignore it, fiberlab2026 models the twisting fiber: docs/elliptical.md)")
+
+
 def fiber_from(eta: float, beta: float, alpha_deg: float, mu_a: str, microfacets: str = "beckmann",
                aspect: float = 1.0):
     from .fiber import Fiber, check_aspect, deg
@@ -217,8 +221,7 @@ def simulate(
     mu_a: str = typer.Option("0", "--mu-a", help="absorption per unit fiber radius, comma-separated list"),
     microfacets: str = typer.Option("beckmann", "--microfacets", help=MICROFACETS_HELP),
     theta_i: float = typer.Option(0.5, "--theta-i", help="incidence angle in radians, |theta_i| < pi/2"),
-    aspect: float = typer.Option(1.0, "--aspect", help="minor / major axis of the cross-section, 0 < aspect <= 1 "
-                                                        "(1 = round; docs/elliptical.md)"),
+    aspect: float = typer.Option(1.0, "--aspect", help=ASPECT_HELP),
     phi_i: str = typer.Option("0", "--phi-i", help="incident azimuth from the major axis in radians, or 'uniform' "
                                                     "(a twisting fiber); a round fiber ignores it"),
     rays: str = typer.Option("1e7", help="number of paths, e.g. 1e7"),
@@ -344,6 +347,7 @@ def model(
     alpha_deg: float = typer.Option(0.0, "--alpha-deg", help="scale tilt in degrees, |alpha| < 45"),
     mu_a: str = typer.Option("0", "--mu-a", help="absorption per unit fiber radius, comma-separated list"),
     microfacets: str = typer.Option("beckmann", "--microfacets", help=MICROFACETS_HELP),
+    aspect: float = typer.Option(1.0, "--aspect", help=ASPECT_HELP),
     theta_i: float = typer.Option(0.5, "--theta-i", help="incidence angle in radians, |theta_i| < pi/2"),
     resolution: str = typer.Option("400x100", help="lat-long bins N_PHIxN_THETA (as `simulate`)"),
     output: Path = typer.Option(..., "-o", "--output", help="output store: .zarr (directory) or .nc"),
@@ -355,7 +359,7 @@ def model(
     from . import models
 
     models.locate(name)
-    fib = fiber_from(eta, beta, alpha_deg, mu_a, microfacets)
+    fib = fiber_from(eta, beta, alpha_deg, mu_a, microfacets, aspect)
     options = model_options(name, option)
     theta(theta_i)
     res = parse_resolution(resolution)
@@ -509,7 +513,10 @@ def render(
                                     "a distribution (huang2022, fiberlab2026)"),
     exposure: float = typer.Option(0.0, help="PNG only: scale by 2^exposure before sRGB"),
     compare_layout: bool = typer.Option(False, "--compare", help="the paper's Fig. 8 layout: previous model | nonsep, two lights"),
-    models: Optional[str] = typer.Option(None, help="--compare: columns (default deon2011,nonsep; any model of `fiberlab models`)"),
+    models: Optional[str] = typer.Option(None, help="--compare: columns (default deon2011,nonsep; any model of `fiberlab models`; "
+                                                    "MODEL@ASPECT on elliptical fibers, e.g. fiberlab2026,fiberlab2026@0.6)"),
+    aspect: float = typer.Option(1.0, "--aspect", help="minor / major axis of the fibers' cross-section (fiberlab2026: "
+                                                       "twisting elliptical fibers; the round models take 1 only)"),
     lights: str = typer.Option("env,area", help="--compare: rows, comma-separated (each may combine with +)"),
     overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
 ):
@@ -535,7 +542,7 @@ def render(
         if len(sig) == 1:
             sig = sig * 3
     material = sc.HairMaterial(eta=eta, beta=beta, alpha_deg=alpha_deg, eumelanin=eumelanin, pheomelanin=pheomelanin,
-                               sigma_a=sig, microfacets=microfacets_option(microfacets))
+                               sigma_a=sig, microfacets=microfacets_option(microfacets), aspect_ratio=aspect)
     options = dict(material=material, strands=strands, res=size, max_depth=max_depth, curve=curve)
     render_options = lambda m: _render_options(sc, m, option, all_columns=compare_layout)  # noqa: E731
     if scene not in sc.SCENES:
@@ -552,13 +559,14 @@ def render(
             if not cols:
                 raise FiberlabError("--models: expected at least one model")
         for m in cols:
-            if m not in sc.render_models():
-                raise FiberlabError(f"--models: unknown model {m!r}; available: {', '.join(sc.render_models())}")
-        column_options = {m: render_options(m) for m in cols}
+            if m.partition("@")[0].strip() not in sc.render_models():
+                raise FiberlabError(f"--models: unknown model {m!r}; available: {', '.join(sc.render_models())} "
+                                    "(model@ASPECT: on elliptical fibers)")
+        column_options = {m: render_options(sc.compare_column(m, material)[0]) for m in cols}
         if option and not any(column_options.values()):
             raise FiberlabError(f"--option: no column takes {option[0].partition('=')[0]!r}")
-        for m in cols:
-            sc.bsdf_dict(m, material, column_options[m])       # a bad material or option fails before any work
+        for m in cols:                                         # a bad material or option fails before any work
+            sc.bsdf_dict(*sc.compare_column(m, material), column_options[m])
     else:
         _check_lights(light, "--light")
         if model not in sc.render_models():
@@ -593,6 +601,7 @@ def table(
     mu_a: str = typer.Option("0.5447,0.9061,1.781", "--mu-a", help="absorption per unit fiber radius, comma-separated "
                              "(default: the bench material's RGB)"),
     microfacets: str = typer.Option("beckmann", "--microfacets", help=MICROFACETS_HELP),
+    aspect: float = typer.Option(1.0, "--aspect", help=ASPECT_HELP),
     output: Path = typer.Option(..., "-o", "--output", help="the table file: .nc (netCDF) or .zarr"),
     overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
 ):
@@ -600,7 +609,7 @@ def table(
     without simulating)."""
     if name != "fiberlab2026":
         raise FiberlabError(f"only fiberlab2026 has a table to build, got {name!r}")
-    fib = fiber_from(eta, beta, alpha_deg, mu_a, microfacets)
+    fib = fiber_from(eta, beta, alpha_deg, mu_a, microfacets, aspect)
     if not (fib.eta > 1.0 and fib.beta > 0.0):
         raise FiberlabError(f"fiberlab2026 needs eta > 1 and beta > 0 (got eta = {fib.eta:g}, beta = {fib.beta:g})")
     check_output(output, STORE_SUFFIXES, overwrite=overwrite, what="--output")

@@ -76,6 +76,10 @@ class FiberModel:
     plugin: bool = True
     #: lobes this model evaluates explicitly (subset of grid.LOBES, in that order)
     lobe_names: tuple[str, ...] = LOBES
+    #: whether the model reads the fiber's cross-section (``Fiber.aspect``); a model that does not
+    #: is a model of round fibers, and given an elliptical fiber computes the round one's S (the
+    #: suite scores it so, as a circular approximation; a renderer's plugin refuses: docs/elliptical.md)
+    elliptical_fibers: bool = False
 
     def __init__(self, fiber: Fiber, *, dtype: str = "float32", backend: str = "llvm"):
         if not isinstance(fiber, Fiber):

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 
 from ..errors import FiberlabError
-from ..fiber import Fiber, finite_number
+from ..fiber import Fiber, check_aspect, finite_number
 from ..microfacets import DISTRIBUTIONS
 
 __all__ = ["HairMaterial", "EUMELANIN_SIGMA_A", "PHEOMELANIN_SIGMA_A", "sigma_a_from_melanin", "MATERIAL_KEYS",
@@ -28,7 +28,7 @@ EUMELANIN_SIGMA_A = (0.419, 0.697, 1.37)
 PHEOMELANIN_SIGMA_A = (0.187, 0.4, 1.05)
 
 #: the parameter names of a material in a Mitsuba BSDF (what the plugins read as the material)
-MATERIAL_KEYS = ("eta", "beta", "alpha", "sigma_a", "eumelanin", "pheomelanin")
+MATERIAL_KEYS = ("eta", "beta", "alpha", "sigma_a", "eumelanin", "pheomelanin", "aspect_ratio")
 
 
 def sigma_a_from_melanin(eumelanin: float, pheomelanin: float) -> tuple[float, float, float]:
@@ -76,6 +76,9 @@ class HairMaterial:
     sigma_a      None       RGB absorption per unit fiber radius; replaces the melanins if given
     microfacets  beckmann   the microfacet distribution (``beckmann`` or ``ggx``; the models that
                             read it declare it as an option)
+    aspect_ratio 1.0        minor / major axis of the cross-section (docs/elliptical.md): a strand
+                            twists, so a model of elliptical fibers renders the orientation average
+                            (fiberlab2026); the round models take 1 only
     ===========  =========  ====================================================================
     """
 
@@ -86,9 +89,10 @@ class HairMaterial:
     pheomelanin: float = 0.2
     sigma_a: tuple[float, float, float] | None = None
     microfacets: str = DISTRIBUTIONS[0]
+    aspect_ratio: float = 1.0
 
     def __post_init__(self):
-        for name in ("eta", "beta", "alpha_deg", "eumelanin", "pheomelanin"):
+        for name in ("eta", "beta", "alpha_deg", "eumelanin", "pheomelanin", "aspect_ratio"):
             object.__setattr__(self, name, _number(name, getattr(self, name)))
         if self.eumelanin < 0 or self.pheomelanin < 0:
             raise FiberlabError(f"melanin concentrations must be >= 0, got {self.eumelanin}, {self.pheomelanin}")
@@ -102,7 +106,7 @@ class HairMaterial:
         """The material of a BSDF's parameters: ``props`` has ``in`` and ``get`` (Mitsuba's
         ``Properties`` or a scene dict); ``rgb_of`` reads a given ``sigma_a`` value."""
         kw = {}
-        for key, attr in (("eta", "eta"), ("beta", "beta"), ("alpha", "alpha_deg")):
+        for key, attr in (("eta", "eta"), ("beta", "beta"), ("alpha", "alpha_deg"), ("aspect_ratio", "aspect_ratio")):
             if key in props:
                 kw[attr] = _number(key, props.get(key))
         if "sigma_a" in props:
@@ -125,7 +129,7 @@ class HairMaterial:
     def fiber(self) -> Fiber:
         """The :class:`~fiberlab.Fiber` of this material (alpha in radians, three channels)."""
         return Fiber(eta=self.eta, beta=self.beta, alpha=math.radians(self.alpha_deg), mu_a=list(self.sigma_a_rgb()),
-                     microfacets=self.microfacets)
+                     microfacets=self.microfacets, aspect=check_aspect(self.aspect_ratio, "aspect_ratio"))
 
     def absorption_props(self) -> dict:
         """Mitsuba's way of giving the absorption: ``sigma_a`` as an RGB, or the two melanins."""
@@ -138,6 +142,8 @@ class HairMaterial:
         d = {"eta": float(self.eta), "beta": float(self.beta), "alpha": float(self.alpha_deg), **self.absorption_props()}
         if self.microfacets != DISTRIBUTIONS[0]:
             d["microfacets"] = self.microfacets
+        if self.aspect_ratio != 1.0:
+            d["aspect_ratio"] = float(self.aspect_ratio)
         return d
 
     def melanin_props(self) -> dict:
@@ -156,4 +162,6 @@ def material_table() -> list[tuple[str, str, str, str]]:
         ("sigma_a", "rgb", "none", "absorption per unit fiber radius (replaces the melanins)"),
         ("eumelanin", "float", f"{m.eumelanin:g}", "eumelanin concentration: sigma_a += eu (0.419, 0.697, 1.37)"),
         ("pheomelanin", "float", f"{m.pheomelanin:g}", "pheomelanin concentration: sigma_a += pheo (0.187, 0.4, 1.05)"),
+        ("aspect_ratio", "float", f"{m.aspect_ratio:g}", "minor / major axis of the cross-section; < 1: the "
+                                                          "twisting elliptical fiber (fiberlab2026 only)"),
     ]

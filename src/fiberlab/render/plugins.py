@@ -134,6 +134,9 @@ class PluginMaterial:
                                     f"{', '.join(list(MATERIAL_KEYS) + list(declared))})")
         material = (HairMaterial.from_mapping(props) if sigma_a_of is None
                     else HairMaterial.from_mapping(props, sigma_a_of))
+        if material.aspect_ratio != 1.0 and not models.model_class(model_name).elliptical_fibers:
+            raise FiberlabError(f"aspect_ratio {material.aspect_ratio:g}: {PREFIX}{model_name} renders round fibers "
+                                f"(fiberlab_fiberlab2026 renders elliptical, twisting ones)")
         options, sample_options = [], []
         for name, o in declared.items():
             if o.applies == "fiber" or name not in props:
@@ -493,5 +496,7 @@ class FiberBSDF(mi.BSDF):
         self.material, self.model = material, model_for(material)
 
     def to_string(self):
+        shape = "" if self.material.material.aspect_ratio == 1.0 else \
+            f", aspect_ratio={self.material.material.aspect_ratio:g}"
         return (f"{type(self).__name__}[model={self.model_name}, eta={self.eta}, beta={self.beta}, "
-                f"alpha={self.alpha_deg} deg, sigma_a={self.sigma_a}, {self.options}]")
+                f"alpha={self.alpha_deg} deg, sigma_a={self.sigma_a}{shape}, {self.options}]")

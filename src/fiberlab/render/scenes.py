@@ -132,6 +132,10 @@ def bsdf_dict(model: str, material: HairMaterial | None = None, options: dict | 
         raise FiberlabError(f"microfacets {m.microfacets!r}: {model} renders Beckmann fibers (the models that "
                             "take a distribution: " + ", ".join(n for n in render_models() if any(
                                 o.name == "microfacets" for o in _models.model_class(n).options)) + ")")
+    if m.aspect_ratio != 1.0 and not (cls.elliptical_fibers and model != HAIR_MODEL):
+        raise FiberlabError(f"aspect_ratio {m.aspect_ratio:g}: {model} renders round fibers (a model of elliptical "
+                            "ones: " + ", ".join(n for n in render_models() if n != HAIR_MODEL and
+                                                 _models.model_class(n).elliptical_fibers) + ")")
     if model == HAIR_MODEL:
         from ..models.chiang2016 import beta_m_from_beckmann, beta_n_from_beckmann
 
@@ -506,6 +510,23 @@ COMPARE_LABEL_HEIGHT = 26     # pixels of the title strip above each panel, at l
 COMPARE_MODELS = ("deon2011", "nonsep")
 
 
+def compare_column(column: str, material: HairMaterial | None = None) -> tuple[str, HairMaterial]:
+    """(model, material) of a --compare column: a model name, or ``model@aspect`` for that model
+    on elliptical fibers of the material (e.g. ``fiberlab2026@0.6``: round vs elliptical hair)."""
+    from dataclasses import replace
+
+    m = material if material is not None else HairMaterial()
+    model, sep, aspect = str(column).partition("@")
+    _check_model(model.strip())
+    if not sep:
+        return model.strip(), m
+    try:
+        value = float(aspect)
+    except ValueError:
+        raise FiberlabError(f"column {column!r}: expected model@aspect with a number, got {aspect!r}") from None
+    return model.strip(), replace(m, aspect_ratio=value)
+
+
 def compare_panels(scene: str = "wavy", models: Sequence[str] | None = None,
                    lights: Sequence[str] = ("env", "area"), *, spp: int = 64, seed: int = 0,
                    progress: Callable[[int, int], None] | None = None, column_options: dict | None = None,
@@ -518,17 +539,18 @@ def compare_panels(scene: str = "wavy", models: Sequence[str] | None = None,
     models, lights = list(models), list(lights)
     if not models or not lights:
         raise FiberlabError("compare needs at least one model and one light")
-    for m in models:
-        _check_model(m)
+    columns = {c: compare_column(c, options.get("material")) for c in models}
     total = spp * len(set(models)) * len(set(lights))
     panels, base = {}, 0
     for light in lights:
-        for model in models:
-            if (light, model) in panels:
+        for column in models:
+            if (light, column) in panels:
                 continue
-            sc = load_scene(scene, model, light, model_options=(column_options or {}).get(model), **options)
+            model, material = columns[column]
+            sc = load_scene(scene, model, light, model_options=(column_options or {}).get(column),
+                            **{**options, "material": material})
             cb = None if progress is None else (lambda d, t, b=base: progress(b + d, total))
-            panels[(light, model)] = render(sc, spp, seed, cb)
+            panels[(light, column)] = render(sc, spp, seed, cb)
             base += spp
     return panels
 
@@ -592,12 +614,13 @@ def compare_label(model: str, light: str, material: HairMaterial | None = None, 
     """The title strip of one Fig. 8 panel, two lines: model and light, then material and spp, e.g.
     ``nonsep | env`` / ``eta 1.55, b 0.3, a 2deg, eu 1.3 ph 0.2, 64 spp`` (a comma between the
     groups, where a narrow panel's label wraps)."""
-    m = material if material is not None else HairMaterial()
+    name, m = compare_column(model, material)
     if m.sigma_a is not None:
         absorption = "sigma_a " + ",".join(f"{x:.3g}" for x in m.sigma_a)
     else:
         absorption = f"eu {m.eumelanin:g} ph {m.pheomelanin:g}"
-    name = model
+    if m.aspect_ratio != 1.0:
+        name = f"{name}, aspect {m.aspect_ratio:g}"
     second = f"eta {m.eta:g}, b {m.beta:g}, a {m.alpha_deg:g}deg, {absorption}" + (f", {spp} spp" if spp else "")
     return f"{name} | {light}\n{second}"
 

@@ -136,6 +136,8 @@ class FiberLab2026(ComposedModel):
 
     name = "fiberlab2026"
     lobe_names = LOBES
+    #: on an elliptical fiber its table is measured on the twisting fiber (orientation averaged)
+    elliptical_fibers = True
     options = (N_NODES, DTYPE, BACKEND, ITERATIONS, MICROFACETS_OPTION, TABLE_OPTION)
 
     def __init__(self, fiber, *, n_nodes: int = 70, table=None, dtype: str = "float32", backend: str = "llvm"):
