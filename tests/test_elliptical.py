@@ -294,3 +294,13 @@ def test_orientation_averaged_reflection_is_the_circle_s(aspect):
 def test_negative_control_reflection_at_one_orientation_is_not_the_circle_s():
     (e, se), (c, sc) = _r_energy(FIBER.with_(aspect=0.85), 0.0), _r_energy(FIBER, 0.0)
     assert abs(e - c) > 4 * math.hypot(se, sc), (e, c, se, sc)
+
+
+@pytest.mark.parametrize("phi_i", [0.9, "uniform"])
+def test_each_incidence_of_an_elliptical_wavefront_is_its_own_simulation_bit_for_bit(phi_i):
+    f = fl.Fiber(eta=ETA, beta=0.1, alpha=fl.deg(2), mu_a=[0.0, 1.0], aspect=0.6)
+    many = simulate_incidences(f, [0.2, 1.1], rays=1 << 15, seeds=[5, 6], resolution=RES, phi_i=phi_i)
+    for k, (theta_i, seed) in enumerate(((0.2, 5), (1.1, 6))):
+        one = fl.simulate(f, theta_i, rays=1 << 15, seed=seed, resolution=RES, phi_i=phi_i)
+        for v in ("S", "energy", "loss_cause"):
+            assert np.array_equal(many[v].isel(incidence=k).values, one[v].values), v

@@ -138,12 +138,10 @@ def phi_i_option(text: str):
     """``--phi-i``: radians from the major axis, or "uniform"."""
     from .fiber import check_phi_i
 
-    if text.strip().lower() == "uniform":
-        return "uniform"
     try:
         value = float(text)
     except ValueError:
-        raise FiberlabError(f"--phi-i must be an angle in radians or 'uniform', got {text!r}") from None
+        value = text                        # "uniform", or check_phi_i's error
     return check_phi_i(value, "--phi-i")
 
 
@@ -692,6 +690,7 @@ def suite_run(
                                 "(`suite verify` lists them); without it a damaged store is an error"),
 ):
     """Simulate every pending task of the grid into STORE (done tasks are skipped); exit 1 if any task failed."""
+    from .fiber import UNIFORM_ORIENTATION
     from .suite import grid as sgrid
 
     g = sgrid.load_grid(grid)
@@ -700,7 +699,7 @@ def suite_run(
     if aspect is not None:
         g = g.subset(aspect=sgrid.parse_axis(aspect, "--aspect"))
     if phi_i is not None:
-        g = g.subset(phi_i=[p if p.strip().lower() == "uniform" else sgrid.parse_axis(p, "--phi-i")[0]
+        g = g.subset(phi_i=[p if p.strip().lower() == UNIFORM_ORIENTATION else sgrid.parse_axis(p, "--phi-i")[0]
                             for p in phi_i.split(",") if p.strip()] or sgrid.parse_axis("", "--phi-i"))
     if microfacets is not None:
         g = g.subset(microfacets=microfacets_option(microfacets))

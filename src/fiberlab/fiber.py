@@ -160,12 +160,16 @@ def check_aspect(aspect, name: str = "aspect") -> float:
     return a
 
 
+#: ``phi_i`` of a fiber whose orientation is uniformly distributed (a twisting fiber)
+UNIFORM_ORIENTATION = "uniform"
+
+
 def check_phi_i(phi_i, name: str = "phi_i"):
     """The incident azimuth from the major axis (radians, finite), or "uniform" (the average over
     a uniformly distributed orientation)."""
     if isinstance(phi_i, str):
-        if phi_i.strip().lower() == "uniform":
-            return "uniform"
+        if phi_i.strip().lower() == UNIFORM_ORIENTATION:
+            return UNIFORM_ORIENTATION
         raise FiberlabError(f"{name} must be an angle in radians or \"uniform\", got {phi_i!r}")
     return finite_number(name, phi_i)
 

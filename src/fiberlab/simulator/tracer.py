@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import drjit as dr
 import numpy as np
 
+from ..fiber import UNIFORM_ORIENTATION
 from ..grid import LatLong, bin_index
 from ..microfacets import sample_slope, smith_g1
 from ..optics import fresnel_dielectric
@@ -280,10 +281,6 @@ def path_rng(mod, seed, path):
     rng = mod.PCG32()
     rng.seed(key, mix64(key ^ 0xD1B54A32D192ED03))
     return rng
-
-
-#: ``phi_i`` of a fiber whose orientation is uniformly distributed (a twisting fiber)
-UNIFORM_ORIENTATION = "uniform"
 
 
 def mean_projected_width(aspect: float) -> float:

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Iterable, Iterator, Mapping, Sequence
 
 from ..errors import FiberlabError
-from ..fiber import Fiber, as_mu_a, check_aspect, check_theta, deg
+from ..fiber import UNIFORM_ORIENTATION, Fiber, as_mu_a, check_aspect, check_theta, deg
 from ..microfacets import DISTRIBUTIONS, check_distribution
 
 #: the task axes, in the order of the store's dimensions (mu_a is tallied inside a task)
@@ -57,7 +57,7 @@ def task_axes_of(grid: Mapping) -> tuple[str, ...]:
 
 def orientation(phi_i: float):
     """A grid's phi_i value as :func:`fiberlab.simulate` takes it (the number, or "uniform")."""
-    return "uniform" if phi_i == UNIFORM_PHI_I else float(phi_i)
+    return UNIFORM_ORIENTATION if phi_i == UNIFORM_PHI_I else float(phi_i)
 
 
 def phi_i_label(phi_i: float) -> str:

@@ -20,13 +20,12 @@ import time
 import numpy as np
 
 from .. import backend as _backend
-from ..fiber import Fiber
+from ..fiber import UNIFORM_ORIENTATION, Fiber
 from ..grid import LOBES, LatLong
 from ..models.fiberlab2026.table import (ENERGY_SEED, FITTED_GEOMETRY, PROFILE_BINS, PROFILE_MIN_ENERGY,
                                          RAYS_PER_NODE, SHAPE_BINS, SHAPE_MIN_POWER, SHAPE_PHI, SHAPE_RAYS,
                                          SHAPE_THETA, FiberLab2026Table, fill_bins)
 from ..simulator import simulate_incidences
-from ..simulator.tracer import UNIFORM_ORIENTATION
 
 __all__ = ["build_table", "shape_fiber"]
 
