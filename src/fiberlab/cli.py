@@ -780,9 +780,12 @@ def suite_verify(store: Path = typer.Argument(..., help="a suite store (.zarr di
 
 
 def _task_text(marker: dict) -> str:
+    from .suite.grid import phi_i_label
+
     c = marker.get("coords", {})
     try:
-        return (f"eta={c['eta']:g} beta={c['beta']:g} alpha={math.degrees(c['alpha']):+g}° "
+        head = f"aspect={c['aspect']:g} phi_i={phi_i_label(c['phi_i'])} " if "aspect" in c else ""
+        return (f"{head}eta={c['eta']:g} beta={c['beta']:g} alpha={math.degrees(c['alpha']):+g}° "
                 f"theta_i={c['theta_i']:g}")
     except (KeyError, TypeError, ValueError):
         return str(c)
