@@ -145,8 +145,8 @@ class Fiber:
         return Fiber(**d)
 
 
-#: the smallest aspect ratio a Fiber takes: flatter ellipses have curvature radii below 1e-4 of
-#: the major axis at the ends, where float32 chords lose all precision
+#: the smallest aspect ratio a Fiber takes: the ends of the major axis have the curvature radius
+#: aspect^2 (0.0025 here), and flatter ribbons are neither hair nor tested with the float32 tracer
 MIN_ASPECT = 0.05
 
 
