@@ -18,7 +18,6 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 import fiberlab as fl  # noqa: E402
 from fiberlab.analysis.figures import colorbar, draw_latlong, label_axes, write_figure  # noqa: E402

@@ -38,7 +38,6 @@ the few trapped paths, whatever their number), which the incidences then share.
 """
 from __future__ import annotations
 
-import math
 import time
 from typing import Callable, Iterable, Sequence
 
