@@ -179,8 +179,11 @@ CASES = {
     "show gamma nan": ["show", "sim.zarr", "-o", "new.png", "--gamma", "nan"],
     # model
     "model unknown name": ["model", "nosuchmodel", "-o", "new.zarr"],
+    "model aspect zero": MODEL + ["--aspect", "0", "-o", "new.zarr"],
+    "model aspect nan": MODEL + ["--aspect", "nan", "-o", "new.zarr"],
     "models unknown name": ["models", "nosuchmodel"],
     "table of another model": ["table", "nonsep", "-o", "new.nc"],
+    "table aspect above one": ["table", "fiberlab2026", "--aspect", "1.5", "-o", "new.nc"],
     "table eta 1": ["table", "--eta", "1", "-o", "new.nc"],
     "table beta 0": ["table", "--beta", "0", "-o", "new.nc"],
     "table mu_a negative": ["table", "--mu-a", "-1", "-o", "new.nc"],
