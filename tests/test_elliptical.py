@@ -240,18 +240,18 @@ MODEL_RES = (90, 45)
 
 
 @functools.lru_cache(maxsize=None)
-def _twisting_halves(theta_i):
+def _twisting_halves(theta_i, fiber=ELLIPSE_MODEL_FIBER):
     """Two independent half simulations of the twisting elliptical fiber (seeds 0 and 1)."""
-    return tuple(fl.simulate(ELLIPSE_MODEL_FIBER, theta_i, rays=1 << 21, seed=s, phi_i="uniform", resolution=MODEL_RES)
+    return tuple(fl.simulate(fiber, theta_i, rays=1 << 21, seed=s, phi_i="uniform", resolution=MODEL_RES)
                  for s in (0, 1))
 
 
-def _scores(model, theta_i):
+def _scores(model, theta_i, fiber=ELLIPSE_MODEL_FIBER):
     """{lobe: (rel-L1 of the model against both halves together, the halves' rel-L1 between
-    themselves: the noise floor)} at mu_a = 0."""
+    themselves: the noise floor)} at mu_a = 0, against the simulations of ``fiber``."""
     from fiberlab.analysis.measures import relative_l1
 
-    a, b = _twisting_halves(theta_i)
+    a, b = _twisting_halves(theta_i, fiber)
     g = LatLong(*MODEL_RES)
     img = model.image(theta_i, resolution=MODEL_RES, supersample=2)
     out = {}
@@ -269,6 +269,31 @@ def test_fiberlab2026_tracks_the_twisting_elliptical_fiber(theta_i):
     scores = _scores(fl.models.get("fiberlab2026", ELLIPSE_MODEL_FIBER), theta_i)
     for lobe, (err, floor) in scores.items():
         assert err <= 0.05 + 2 * floor, (lobe, err, floor)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("aspect", [0.85, 0.55])
+@pytest.mark.parametrize("beta,theta_i", [(0.3, 1.25), (0.08, 0.25), (0.08, 1.0)])
+def test_fiberlab2026_is_as_accurate_on_the_twisting_fiber_as_on_the_round_one(aspect, beta, theta_i):
+    """Per lobe, its error against the twisting ellipse exceeds its error against the round fiber
+    (same material and incidence) by at most 2 noise floors (at beta 0.08 its TT misses the
+    stricter 0.05 + 2 floors of the tests above on the round fiber too: 0.085 at theta_i 1)."""
+    fiber = ELLIPSE_MODEL_FIBER.with_(aspect=aspect, beta=beta)
+    ellipse = _scores(fl.models.get("fiberlab2026", fiber), theta_i, fiber)
+    round_ = _scores(fl.models.get("fiberlab2026", fiber.with_(aspect=1.0)), theta_i, fiber.with_(aspect=1.0))
+    for lobe in ellipse:
+        (err, floor), (err_round, floor_round) = ellipse[lobe], round_[lobe]
+        assert err - err_round <= 2 * max(floor, floor_round), (lobe, err, err_round, floor, floor_round)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("beta,theta_i", [(0.3, 1.25), (0.08, 0.25), (0.08, 1.0)])
+def test_negative_control_the_round_fiberlab2026_on_the_twisting_fiber_is_less_accurate(beta, theta_i):
+    fiber = ELLIPSE_MODEL_FIBER.with_(aspect=0.55, beta=beta)
+    round_model = fl.models.get("fiberlab2026", fiber.with_(aspect=1.0))
+    err, floor = _scores(round_model, theta_i, fiber)["TRT"]
+    err_round, floor_round = _scores(round_model, theta_i, fiber.with_(aspect=1.0))["TRT"]
+    assert err - err_round > 2 * max(floor, floor_round), (err, err_round, floor, floor_round)
 
 
 @pytest.mark.parametrize("theta_i", [0.3, 1.0])
