@@ -20,7 +20,7 @@ from ..errors import FiberlabError
 from ..fiber import Fiber, check_aspect, finite_number
 from ..microfacets import DISTRIBUTIONS
 
-__all__ = ["HairMaterial", "EUMELANIN_SIGMA_A", "PHEOMELANIN_SIGMA_A", "sigma_a_from_melanin", "MATERIAL_KEYS",
+__all__ = ["HairMaterial", "check_cross_section", "EUMELANIN_SIGMA_A", "PHEOMELANIN_SIGMA_A", "sigma_a_from_melanin", "MATERIAL_KEYS",
            "material_table"]
 
 #: absorption per unit radius per unit concentration (d'Eon et al. 2011 / pbrt-v4 / Mitsuba ``hair``)
@@ -150,6 +150,17 @@ class HairMaterial:
         """The melanins (or sigma_a), for labels."""
         return ({"sigma_a": self.sigma_a} if self.sigma_a is not None
                 else {"eumelanin": self.eumelanin, "pheomelanin": self.pheomelanin})
+
+
+def check_cross_section(model_name: str, material: HairMaterial) -> None:
+    """FiberlabError unless ``model_name`` renders ``material``'s cross-section: an aspect_ratio
+    other than 1 needs a model of elliptical fibers (``FiberModel.elliptical_fibers``)."""
+    from .. import models
+
+    if material.aspect_ratio != 1.0 and not models.model_class(model_name).elliptical_fibers:
+        elliptical = [n for n in models.names() if models.model_class(n).elliptical_fibers]
+        raise FiberlabError(f"aspect_ratio {material.aspect_ratio:g}: {model_name} renders round fibers (models of "
+                            f"elliptical ones: {', '.join(elliptical)})")
 
 
 def material_table() -> list[tuple[str, str, str, str]]:

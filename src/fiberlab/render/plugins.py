@@ -44,8 +44,8 @@ from ..cache import Cache
 from ..errors import FiberlabError
 from ..fiber import Fiber
 from ..models.options import option_table
-from .material import (EUMELANIN_SIGMA_A, MATERIAL_KEYS, PHEOMELANIN_SIGMA_A, HairMaterial, material_table,
-                       sigma_a_from_melanin)
+from .material import (EUMELANIN_SIGMA_A, MATERIAL_KEYS, PHEOMELANIN_SIGMA_A, HairMaterial, check_cross_section,
+                       material_table, sigma_a_from_melanin)
 
 __all__ = ["FiberBSDF", "PluginMaterial", "register", "plugin_names", "plugin_model", "model_for", "prepare", "parameter_table",
            "parameters_markdown",
@@ -134,9 +134,7 @@ class PluginMaterial:
                                     f"{', '.join(list(MATERIAL_KEYS) + list(declared))})")
         material = (HairMaterial.from_mapping(props) if sigma_a_of is None
                     else HairMaterial.from_mapping(props, sigma_a_of))
-        if material.aspect_ratio != 1.0 and not models.model_class(model_name).elliptical_fibers:
-            raise FiberlabError(f"aspect_ratio {material.aspect_ratio:g}: {PREFIX}{model_name} renders round fibers "
-                                f"(fiberlab_fiberlab2026 renders elliptical, twisting ones)")
+        check_cross_section(model_name, material)
         options, sample_options = [], []
         for name, o in declared.items():
             if o.applies == "fiber" or name not in props:

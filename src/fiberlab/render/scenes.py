@@ -52,7 +52,7 @@ from .. import models as _models
 from ..errors import FiberlabError
 from ..microfacets import DISTRIBUTIONS
 from ..models.options import check_options
-from .material import HairMaterial
+from .material import HairMaterial, check_cross_section
 from .curves import curve_shape
 from .hair_geometry import Strands, hair_ball, hair_patch, rotation_x
 from .hairfile import read_hair
@@ -132,10 +132,7 @@ def bsdf_dict(model: str, material: HairMaterial | None = None, options: dict | 
         raise FiberlabError(f"microfacets {m.microfacets!r}: {model} renders Beckmann fibers (the models that "
                             "take a distribution: " + ", ".join(n for n in render_models() if any(
                                 o.name == "microfacets" for o in _models.model_class(n).options)) + ")")
-    if m.aspect_ratio != 1.0 and not (cls.elliptical_fibers and model != HAIR_MODEL):
-        raise FiberlabError(f"aspect_ratio {m.aspect_ratio:g}: {model} renders round fibers (a model of elliptical "
-                            "ones: " + ", ".join(n for n in render_models() if n != HAIR_MODEL and
-                                                 _models.model_class(n).elliptical_fibers) + ")")
+    check_cross_section(model, m)
     if model == HAIR_MODEL:
         from ..models.chiang2016 import beta_m_from_beckmann, beta_n_from_beckmann
 
