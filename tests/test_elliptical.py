@@ -329,3 +329,24 @@ def test_each_incidence_of_an_elliptical_wavefront_is_its_own_simulation_bit_for
         one = fl.simulate(f, theta_i, rays=1 << 15, seed=seed, resolution=RES, phi_i=phi_i)
         for v in ("S", "energy", "loss_cause"):
             assert np.array_equal(many[v].isel(incidence=k).values, one[v].values), v
+
+
+@pytest.mark.parametrize("phi_i", [(0.3, 1.2), ("uniform", "uniform")])
+def test_another_aspect_and_orientation_compile_no_new_kernel(phi_i):
+    """Aspect and phi_i are opaque in the tracer: a suite's next ellipse reuses the last one's
+    kernels (each literal would compile the tracer's ~10 kernels again)."""
+    import drjit as dr
+
+    def hashes(aspect, ph):
+        dr.eval()
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history()
+        try:
+            fl.simulate(FIBER.with_(aspect=aspect), 0.4, rays=1 << 14, seed=1, phi_i=ph, resolution=RES)
+            history = dr.kernel_history()
+        finally:
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+        return {k["hash"] for k in history if k.get("type") == dr.KernelType.JIT}
+
+    first = hashes(0.7, phi_i[0])
+    assert first and hashes(0.6, phi_i[1]) <= first

@@ -84,8 +84,10 @@ class _Params:
 
     def __init__(self, mod, theta_i, eta, beta, alpha, aspect: float = 1.0):
         F = mod.Float
-        #: None for the circle (its kernel is today's, bit for bit); else 1 / aspect, opaque
+        #: None for the circle (its kernel is today's, bit for bit); else 1 / aspect and aspect^2,
+        #: opaque (every aspect runs the same kernels)
         self.inv_aspect = None if aspect == 1.0 else dr.opaque(F, float(1.0 / aspect))
+        self.aspect2 = None if aspect == 1.0 else dr.opaque(F, float(aspect * aspect))
         self.sin_ti = dr.opaque(F, float(math.sin(theta_i)))
         self.cos_ti = dr.opaque(F, float(math.cos(theta_i)))
         self.eta = dr.opaque(F, float(eta))
@@ -351,14 +353,14 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float
         if phi_i == UNIFORM_ORIENTATION:
             # each ray its own orientation, kept by ray number for the tally (compaction reorders)
             sp, cp = dr.sincos(dr.two_pi * rng.next_float32())
-            w = projected_width(sp, cp, aspect) * dr.opaque(Float, 1.0 / mean_projected_width(aspect))
+            w = projected_width(sp, cp, prm.aspect2) * dr.opaque(Float, 1.0 / mean_projected_width(aspect))
             orientation = [Float(cp), Float(sp)]
             dr.eval(*orientation)
             cp, sp = orientation
         else:
             cp, sp = (dr.opaque(Float, float(v)) for v in (math.cos(phi_i), math.sin(phi_i)))
             orientation = (cp, sp)
-        py, pz = ellipse_entry(h, cp, sp, aspect, prm.inv_aspect)
+        py, pz = ellipse_entry(h, cp, sp, prm.aspect2, prm.inv_aspect)
         dx = dr.full(Float, -1.0, total) * sin_ti
         dy = -cos_ti * cp
         dz = -cos_ti * sp
@@ -429,19 +431,19 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float
     return out
 
 
-def projected_width(sin_phi, cos_phi, aspect: float):
+def projected_width(sin_phi, cos_phi, aspect2):
     """The half-width sqrt(sin^2 phi + aspect^2 cos^2 phi) of the ellipse y^2 + z^2 / aspect^2 = 1
     seen along the cross-section direction (cos phi, sin phi)."""
-    return dr.sqrt(sin_phi * sin_phi + (aspect * aspect) * cos_phi * cos_phi)
+    return dr.sqrt(sin_phi * sin_phi + aspect2 * cos_phi * cos_phi)
 
 
-def ellipse_entry(h, cos_phi, sin_phi, aspect: float, inv_aspect):
+def ellipse_entry(h, cos_phi, sin_phi, aspect2, inv_aspect):
     """The entry point, in the scaled coordinates (y, z / aspect) of the unit circle, of the ray of
     impact offset h in [-1, 1] (a fraction of the projected half-width, h's sign as the circle's:
     at phi = 0 the ray at h enters at z = -h W) coming from the cross-section direction
     (cos phi, sin phi): the near root of |s v + tau u|_scaled = 1, with u = (cos phi, sin phi),
     v = (-sin phi, cos phi) and s = -h W(phi)."""
-    s = -h * projected_width(sin_phi, cos_phi, aspect)
+    s = -h * projected_width(sin_phi, cos_phi, aspect2)
     vy, vz = -sin_phi, cos_phi
     uq, vq = sin_phi * inv_aspect, vz * inv_aspect             # z components, scaled
     A = cos_phi * cos_phi + uq * uq
