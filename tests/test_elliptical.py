@@ -334,10 +334,12 @@ def test_each_incidence_of_an_elliptical_wavefront_is_its_own_simulation_bit_for
 @pytest.mark.parametrize("phi_i", [(0.3, 1.2), ("uniform", "uniform")])
 def test_another_aspect_and_orientation_compile_no_new_kernel(phi_i):
     """Aspect and phi_i are opaque in the tracer: a suite's next ellipse reuses the last one's
-    kernels (each literal would compile the tracer's ~10 kernels again)."""
+    kernels (a literal would compile the tracer's kernels again). Compared: the first kernels a
+    simulation launches (the entry and the first pass, which every path runs); which later passes
+    run depends on how the paths end, so the whole sets may differ between two fibers."""
     import drjit as dr
 
-    def hashes(aspect, ph):
+    def first_kernels(aspect, ph, n=2):
         dr.eval()
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         dr.kernel_history()
@@ -346,7 +348,8 @@ def test_another_aspect_and_orientation_compile_no_new_kernel(phi_i):
             history = dr.kernel_history()
         finally:
             dr.set_flag(dr.JitFlag.KernelHistory, False)
-        return {k["hash"] for k in history if k.get("type") == dr.KernelType.JIT}
+        return [k["hash"] for k in history if k.get("type") == dr.KernelType.JIT][:n]
 
-    first = hashes(0.7, phi_i[0])
-    assert first and hashes(0.6, phi_i[1]) <= first
+    first_kernels(0.8, phi_i[0])                # one-time work of this process (caches) out of the way
+    first = first_kernels(0.7, phi_i[0])
+    assert len(first) == 2 and first_kernels(0.6, phi_i[1]) == first
