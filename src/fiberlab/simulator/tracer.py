@@ -342,7 +342,8 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float
     u = rng.next_float32()
     h = -1.0 + 2.0 * (Float(local) + u) / dr.opaque(Float, float(count))
     w = dr.full(Float, 1.0, total)
-    orientation = None                              # (cos phi_i, sin phi_i) of each ray, or of all
+    orientation = None                              # (cos phi_i, sin phi_i): of all rays, or per ray
+    per_ray = phi_i == UNIFORM_ORIENTATION          # ... then indexed by ray number (compaction reorders)
     if prm.inv_aspect is None:
         py = dr.sqrt(dr.maximum(1.0 - h * h, 0.0))  # entry point (cos γ, -h): docs/theory.md §5.2
         pz = -h
@@ -350,16 +351,14 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float
         dy = dr.full(Float, -1.0, total) * cos_ti
         dz = dr.zeros(Float, total)
     else:
-        if phi_i == UNIFORM_ORIENTATION:
-            # each ray its own orientation, kept by ray number for the tally (compaction reorders)
+        if per_ray:
             sp, cp = dr.sincos(dr.two_pi * rng.next_float32())
             w = projected_width(sp, cp, prm.aspect2) * dr.opaque(Float, 1.0 / mean_projected_width(aspect))
-            orientation = [Float(cp), Float(sp)]
-            dr.eval(*orientation)
-            cp, sp = orientation
+            cp, sp = Float(cp), Float(sp)
+            dr.eval(cp, sp)
         else:
             cp, sp = (dr.opaque(Float, float(v)) for v in (math.cos(phi_i), math.sin(phi_i)))
-            orientation = (cp, sp)
+        orientation = (cp, sp)
         py, pz = ellipse_entry(h, cp, sp, prm.aspect2, prm.inv_aspect)
         dx = dr.full(Float, -1.0, total) * sin_ti
         dy = -cos_ti * cp
@@ -391,8 +390,7 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float
         if orientation is None:
             slot = tally_slot(mod, lay, outcome, dx, dy, dz)
         else:                                       # bin at phi = phi_o - phi_i
-            cp, sp = orientation if isinstance(orientation, tuple) else \
-                (dr.gather(Float, orientation[0], ray), dr.gather(Float, orientation[1], ray))
+            cp, sp = (dr.gather(Float, c, ray) for c in orientation) if per_ray else orientation
             slot = tally_slot(mod, lay, outcome, dx, cp * dy + sp * dz, cp * dz - sp * dy)
         for dst, src in zip(out, (slot, w, L)):
             dr.scatter(dst, src, ray, finished)
