@@ -780,13 +780,11 @@ def suite_verify(store: Path = typer.Argument(..., help="a suite store (.zarr di
 
 
 def _task_text(marker: dict) -> str:
-    from .suite.grid import phi_i_label
+    from .suite.grid import describe_coords
 
     c = marker.get("coords", {})
     try:
-        head = f"aspect={c['aspect']:g} phi_i={phi_i_label(c['phi_i'])} " if "aspect" in c else ""
-        return (f"{head}eta={c['eta']:g} beta={c['beta']:g} alpha={math.degrees(c['alpha']):+g}° "
-                f"theta_i={c['theta_i']:g}")
+        return describe_coords(c)
     except (KeyError, TypeError, ValueError):
         return str(c)
 

@@ -63,6 +63,14 @@ def orientation(phi_i: float):
 def phi_i_label(phi_i: float) -> str:
     return "uniform" if phi_i == UNIFORM_PHI_I else f"{phi_i:.4g}"
 
+
+def describe_coords(coords: Mapping[str, float]) -> str:
+    """A task's coordinates (:attr:`Task.coords`, or a marker's) in words, alpha in degrees."""
+    c = coords
+    head = f"aspect={c['aspect']:g} phi_i={phi_i_label(c['phi_i'])} " if "aspect" in c else ""
+    return (f"{head}eta={c['eta']:g} beta={c['beta']:g} alpha={math.degrees(c['alpha']):+g}° "
+            f"theta_i={c['theta_i']:g}")
+
 #: the paper's §2.1 grid, with alpha in degrees as the paper gives it
 PAPER_VALUES = {
     "eta": (1.55 / 1.33, 1.55),
@@ -170,9 +178,7 @@ class Task:
 
     def describe(self) -> str:
         tail = "" if self.microfacets == DEFAULT_MICROFACETS else f" {self.microfacets}"
-        head = "" if self.axes == TASK_AXES else f"aspect={self.aspect:g} phi_i={phi_i_label(self.phi_i)} "
-        return (f"{head}eta={self.eta:g} beta={self.beta:g} alpha={math.degrees(self.alpha):+g}° "
-                f"theta_i={self.theta_i:g}{tail}")
+        return describe_coords(self.coords) + tail
 
 
 @dataclass(frozen=True)
@@ -382,4 +388,4 @@ def parse_axis(text: str, name: str) -> list[float]:
 
 __all__ = ["SuiteGrid", "Task", "PAPER", "GGX", "ELLIPTICAL", "NAMED", "DEFAULT_MICROFACETS", "PAPER_VALUES",
            "TASK_AXES", "AXES", "SHAPE_AXES", "ELLIPTICAL_TASK_AXES", "UNIFORM_PHI_I", "task_axes_of", "orientation",
-           "phi_i_label", "phi_i_values", "load_grid", "from_values", "task_seed", "parse_axis"]
+           "phi_i_label", "phi_i_values", "describe_coords", "load_grid", "from_values", "task_seed", "parse_axis"]
