@@ -168,7 +168,7 @@ class DenseTables:
         * ``"Z2"`` (channel, len(theta_i)): int N_TRT ratio dphi per channel (SHAPE_PHI x RATIO_SUB
           columns, each N's exact column integral by the h-quadrature times the ratio at its centre);
         * ``"n2"``: TRT's tallied azimuthal density, as ``"n1"`` (what an elliptical fiber's TRT
-          reads instead of N_TRT x ratio2: :attr:`tallied_trt`).
+          reads instead of N_TRT x ratio2: :attr:`tallied_trt`; ratio2 and Z2 are then 1).
         """
         f = self.fiber
         t = np.atleast_1d(np.asarray(theta_i, dtype=np.float64))
@@ -187,6 +187,10 @@ class DenseTables:
         out["n1"] = np.where(np.isfinite(pw), np.nan_to_num(pw) / (2.0 * width), 0.5 / math.pi)
         pw = power[1].T
         out["n2"] = np.where(np.isfinite(pw), np.nan_to_num(pw) / (2.0 * width), 0.5 / math.pi)
+        if self.tallied_trt:                 # TRT reads n2: no ratio to d'Eon's N_TRT (its rows hold 1)
+            out["ratio2"] = np.ones_like(pw)
+            out["Z2"] = np.ones((len(f.mu_a), t.size))
+            return out
         # TRT: d'Eon's N at theta_d,TRT on fine columns (exact column integrals), its bin powers
         n_cols = SHAPE_PHI * RATIO_SUB
         td = self.profile_theta_d(t)[2]
