@@ -9,7 +9,8 @@ for reference. Per setting two independent half simulations; per model and lobe 
 its image against both halves together at mu_a = 0 (the halves' own relative L1 is the noise
 floor), and whether each lobe energy (mu_a 0 and 0.5, where the simulation holds >= 1e-3) is
 within 10 % + 2e-3. The models are the round ones as they are (a circular approximation: they read
-no aspect) and fiberlab2026, whose table on an elliptical fiber is measured on the
+no aspect), huang2022 on the paper's ellipse at the simulation's orientation (the twisting fiber's
+average for "uniform"), and fiberlab2026, whose table on an elliptical fiber is measured on the
 orientation-averaged (twisting) ellipse. Prints the medians per model, aspect and orientation
 class (a fixed phi_i, or uniform). ~6 min on 2 cores at the default rays.
 """
@@ -51,7 +52,8 @@ def score(fiber, theta_i, phi_i, rays, models):
                             g.solid_angle) for l in LOBES}
     out = {}
     for name in models:
-        img = fl.models.get(name, fiber).image(theta_i, resolution=RES, supersample=_supersample(fiber.beta))
+        img = fl.models.get(name, fiber).image(theta_i, resolution=RES, supersample=_supersample(fiber.beta),
+                                               phi_i=phi_i)
         M, ME = img["S"].values, img["energy"].values
         rel = {l: relative_l1(M[lobes.index(l), 0], S[lobes.index(l), 0], g.solid_angle) for l in LOBES}
         ok = [abs(ME[li, c] - E[li, c]) <= 0.1 * E[li, c] + 2e-3 for li in range(len(lobes)) for c in range(len(MU))

@@ -47,10 +47,14 @@ def mitsuba_variant(name: str = "llvm_ad_rgb"):
             mi.set_variant(previous)
 
 
-def incident(model, theta_i: float):
-    """wi = (sin theta_i, cos theta_i, 0) as a tuple of the model's Float (width 1)."""
+def incident(model, theta_i: float, phi_i: float = 0.0):
+    """wi = (sin theta_i, cos theta_i cos phi_i, cos theta_i sin phi_i) as a tuple of the model's Float
+    (width 1); phi_i != 0 orients an elliptical fiber (the y axis is its major axis)."""
     F = model.Float
-    return (F(math.sin(theta_i)), F(math.cos(theta_i)), F(0.0))
+    if phi_i == 0.0:
+        return (F(math.sin(theta_i)), F(math.cos(theta_i)), F(0.0))
+    ct = math.cos(theta_i)
+    return (F(math.sin(theta_i)), F(ct * math.cos(phi_i)), F(ct * math.sin(phi_i)))
 
 
 def _uniforms(model, n: int, seed: int):
@@ -61,9 +65,9 @@ def _uniforms(model, n: int, seed: int):
     return [model.Float(np.minimum(rng.random(n).astype(dt), cap)) for _ in range(model.sample_dimensions)]
 
 
-def draw(model, theta_i: float, n: int, seed: int = 0, u=None):
+def draw(model, theta_i: float, n: int, seed: int = 0, u=None, phi_i: float = 0.0):
     """n samples of ``model.sample`` at theta_i: (wo (3, n), weight (channels, n), pdf (n,)) as float64 numpy."""
-    wi = incident(model, theta_i)
+    wi = incident(model, theta_i, phi_i)
     if u is None:
         u = _uniforms(model, n, seed)
     wo, weight, pdf = model.sample(wi, u)
@@ -73,7 +77,8 @@ def draw(model, theta_i: float, n: int, seed: int = 0, u=None):
 
 
 def chi2_check(model, theta_i: float, sample_count: int = 1_000_000, res=(64, 128), seed: int = 0,
-               ires: int = 6, significance: float = 0.01, test_count: int = 1, variant: str = "llvm_ad_rgb"):
+               ires: int = 6, significance: float = 0.01, test_count: int = 1, variant: str = "llvm_ad_rgb",
+               phi_i: float = 0.0):
     """Pearson chi-square test that ``model.sample`` draws with density ``model.pdf``.
 
     ``res = (theta bins, phi bins)``: cells uniform in sin theta_o (equal solid angle per row) and in
@@ -84,7 +89,7 @@ def chi2_check(model, theta_i: float, sample_count: int = 1_000_000, res=(64, 12
     samples with a non-finite direction.
     """
     n_theta, n_phi = (int(r) for r in res)
-    wi = incident(model, theta_i)
+    wi = incident(model, theta_i, phi_i)
     F = model.Float
     with mitsuba_variant(variant) as mi:
         import mitsuba.chi2 as mchi2
@@ -134,9 +139,9 @@ def chi2_check(model, theta_i: float, sample_count: int = 1_000_000, res=(64, 12
     return passed, p_value, details
 
 
-def weight_moments(model, theta_i: float, n: int, g, seed: int = 0):
+def weight_moments(model, theta_i: float, n: int, g, seed: int = 0, phi_i: float = 0.0):
     """(mean, standard error) of ``weight * g(wo)`` over n samples, one entry per channel (numpy arrays)."""
-    wo, weight, _ = draw(model, theta_i, n, seed)
+    wo, weight, _ = draw(model, theta_i, n, seed, phi_i=phi_i)
     gv = np.asarray(g(tuple(wo)), dtype=np.float64)
     x = weight * gv[None, :]
     return x.mean(axis=1), x.std(axis=1, ddof=1) / math.sqrt(n)
@@ -150,7 +155,7 @@ def composite_gl(a: float, b: float, panels: int, k: int = 10):
     return (mid[:, None] + half[:, None] * x).ravel(), (half[:, None] * w).ravel()
 
 
-def quadrature_integral(model, theta_i: float, g=None, res=(400, 400), batch: int = 1 << 18):
+def quadrature_integral(model, theta_i: float, g=None, res=(400, 400), batch: int = 1 << 18, phi_i: float = 0.0):
     """``int S(wi, wo) g(wo) d omega_o`` per channel by a lat-long composite Gauss-Legendre rule.
 
     ``res = (theta nodes, phi nodes)``, each rounded up to whole 10-point panels; theta_o in
@@ -170,7 +175,7 @@ def quadrature_integral(model, theta_i: float, g=None, res=(400, 400), batch: in
     gv = np.ones_like(W) if g is None else np.asarray(g(wo_all), dtype=np.float64)
     F = model.Float
     cast = (lambda a: a.astype(np.float32)) if model.dtype == "float32" else (lambda a: a)
-    wi = incident(model, theta_i)
+    wi = incident(model, theta_i, phi_i)
     total = None
     for i0 in range(0, W.size, batch):
         sl = slice(i0, i0 + batch)

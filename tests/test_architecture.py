@@ -1,7 +1,7 @@
 """The package's import graph is a DAG with the layers a newcomer can draw:
 
     params/maths (errors, fiber, frame, optics, microfacets, grid, special, backend, version, jit_inputs,
-    cache) <- lobes <- models (+ sampling) <- tables <- {suite, analysis, render}
+    cache, ellipse) <- lobes <- models (+ sampling) <- tables <- {suite, analysis, render}
     simulator <- params/maths only; models never import it: a model reads its table, and tables/
     (which may simulate) builds it;  suite -> analysis, never the reverse;
     Mitsuba only in render/, tools/ and fiberlab/mitsuba.py;  the CLI and fiberlab.mitsuba (entry
@@ -29,7 +29,7 @@ ROOT = "fiberlab"
 
 #: the leaf layer: parameters and maths, importing nothing of fiberlab but each other
 MATHS = {"errors", "fiber", "frame", "optics", "microfacets", "grid", "special", "backend", "version", "jit_inputs",
-         "cache"}
+         "cache", "ellipse"}
 #: what each part may import from fiberlab (besides itself); parts not listed are unrestricted
 #: except for the rules of :func:`forbidden_edges`
 ALLOWED = {

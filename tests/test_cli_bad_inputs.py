@@ -191,6 +191,8 @@ CASES = {
     "table no output": ["table"],
     "model microfacets unknown": MODEL + ["--microfacets", "blinn", "-o", "new.zarr"],
     "model no name": ["model", "-o", "new.zarr"],
+    "model phi_i nan": MODEL + ["--aspect", "0.7", "--phi-i", "nan", "-o", "new.zarr"],
+    "model phi_i not an angle": MODEL + ["--phi-i", "sideways", "-o", "new.zarr"],
     "model nonsep eta 1": MODEL + ["--eta", "1.0", "-o", "new.zarr"],
     "model eta nan": MODEL + ["--eta", "nan", "-o", "new.zarr"],
     "model deon2011 beta 0": ["model", "deon2011", "--resolution", "40x10", "--beta", "0", "-o", "new.zarr"],

@@ -180,7 +180,8 @@ def test_random_and_grazing_incidence_is_finite(mi, name, n):
     ({"type": "fiberlab_huang2022", "energy_compensation": 1}, "energy_compensation"),
     ({"type": "fiberlab_huang2022", "beta": 0.0}, "beta"),
     ({"type": "fiberlab_nonsep", "aspect_ratio": 0.7}, "renders round fibers"),
-    ({"type": "fiberlab_huang2022", "aspect_ratio": 0.7}, "renders round fibers"),
+    ({"type": "fiberlab_deon2011", "aspect_ratio": 0.7}, "renders round fibers"),
+    ({"type": "fiberlab_huang2022", "aspect_ratio": -0.5}, "aspect_ratio"),
     ({"type": "fiberlab_fiberlab2026", "aspect_ratio": 0.0}, "aspect_ratio"),
     ({"type": "fiberlab_fiberlab2026", "aspect_ratio": 1.5}, "aspect_ratio"),
     ({"type": "fiberlab_fiberlab2026", "aspect_ratio": float("nan")}, "aspect_ratio"),
@@ -205,6 +206,67 @@ def test_an_elliptical_fiberlab2026_plugin_is_the_library_model_of_the_twisting_
         model = fl.models.get("fiberlab2026", f.with_(aspect=aspect))
         ref = np.array([np.asarray(c) for c in model.eval(fw(model, wi), fw(model, wo))])
         assert np.allclose(value, ref, rtol=1e-5, atol=1e-7) == same
+
+
+def test_strand_major_axis_is_a_unit_axis_across_the_tangent_fixed_per_segment(mi):
+    from fiberlab.render.plugins import strand_major_axis
+
+    rng = np.random.default_rng(4)
+    t = _directions(4000, rng)
+    t[:, :3] = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]).T         # the reference's switch points
+    prim = rng.integers(0, 1 << 20, 4000).astype(np.uint32)
+    m = np.asarray(strand_major_axis(mi.Vector3f(t), mi.UInt32(prim)))
+    np.testing.assert_allclose(np.linalg.norm(m, axis=0), 1.0, atol=1e-5)
+    assert np.abs((m * t).sum(axis=0)).max() < 1e-5
+    again = np.asarray(strand_major_axis(mi.Vector3f(t), mi.UInt32(prim)))
+    np.testing.assert_array_equal(m, again)                                   # a function of the segment
+    other = np.asarray(strand_major_axis(mi.Vector3f(t), mi.UInt32(prim + 1)))
+    assert np.abs(other - m).max() > 0.5                                      # neighbours differ
+    # psi uniform over [0, pi): the axis' angle from the reference, for one tangent
+    tan = np.tile(np.array([[0.0], [1.0], [0.0]]), (1, 20000)).astype(np.float32)
+    axis = np.asarray(strand_major_axis(mi.Vector3f(tan), mi.UInt32(np.arange(20000, dtype=np.uint32))))
+    psi = np.arctan2(-axis[2], axis[0])                                       # reference x, b = t x r = -z
+    assert psi.min() >= -1e-6 and psi.max() < math.pi + 1e-6
+    hist = np.histogram(psi, bins=10, range=(0, math.pi))[0]
+    assert abs(hist - 2000).max() < 5 * math.sqrt(2000), hist
+
+
+def test_an_elliptical_huang2022_plugin_is_the_model_in_the_strands_frame(mi):
+    """The plugin turns w_i and w_o about the axis so that the segment's major axis is the model's
+    y axis: its eval is the model's at the turned directions (control: at the unturned ones)."""
+    import drjit as dr
+
+    from fiberlab.render.plugins import strand_major_axis
+
+    bsdf = mi.load_dict({"type": "fiberlab_huang2022", **MATERIAL, "aspect_ratio": 0.6})
+    rng = np.random.default_rng(3)
+    n = 400
+    wi, wo = _directions(n, rng), _directions(n, rng)
+    prim = np.arange(n, dtype=np.uint32) * 7
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wi = mi.Vector3f(wi)
+    si.sh_frame = mi.Frame3f(mi.Vector3f(1, 0, 0), mi.Vector3f(0, 1, 0), mi.Vector3f(0, 0, 1))
+    si.prim_index = mi.UInt32(prim)
+    value = np.asarray(bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(wo)))
+    # local = world here; the tangent is local y, so the major axis in fiberlab's (y, x, z) order
+    axis = np.asarray(strand_major_axis(mi.Vector3f(0, 1, 0), mi.UInt32(prim)))
+    c, s = axis[0], axis[2]                              # fiberlab (y, z) of the axis = Mitsuba (x, z)
+    f = fl.Fiber(eta=1.55, beta=0.3, alpha=fl.deg(2.0), mu_a=[0.2, 0.5, 1.0], aspect=0.6)
+    model = fl.models.get("huang2022", f)
+    F = model.Float
+    turned = lambda w: (F(w[1]), F(c * w[0] + s * w[2]), F(c * w[2] - s * w[0]))     # noqa: E731
+    ref = np.array([np.asarray(x) for x in model.eval(turned(wi), turned(wo))])
+    np.testing.assert_allclose(value, ref, rtol=2e-5, atol=1e-6)
+    plain = np.array([np.asarray(x) for x in model.eval((F(wi[1]), F(wi[0]), F(wi[2])), (F(wo[1]), F(wo[0]), F(wo[2])))])
+    assert np.abs(plain - value).max() > 0.05 * np.abs(value).max()
+    # sampled directions come back in the local frame: eval of the sample over its pdf is its weight
+    u1, u2 = mi.Float(rng.random(n, dtype=np.float32)), mi.Point2f(rng.random((2, n), dtype=np.float32))
+    bs, w = bsdf.sample(mi.BSDFContext(), si, u1, u2)
+    ok = np.asarray(bs.pdf) > 0
+    v = np.asarray(bsdf.eval(mi.BSDFContext(), si, bs.wo))
+    np.testing.assert_allclose((np.asarray(w) * np.asarray(bs.pdf))[:, ok], v[:, ok], rtol=2e-3, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(bsdf.pdf(mi.BSDFContext(), si, bs.wo))[ok], np.asarray(bs.pdf)[ok],
+                               rtol=2e-3, atol=1e-6)
 
 
 def test_traverse_and_update_rebuild_the_model(mi):

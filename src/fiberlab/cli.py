@@ -347,6 +347,8 @@ def model(
     microfacets: str = typer.Option("beckmann", "--microfacets", help=MICROFACETS_HELP),
     aspect: float = typer.Option(1.0, "--aspect", help=ASPECT_HELP),
     theta_i: float = typer.Option(0.5, "--theta-i", help="incidence angle in radians, |theta_i| < pi/2"),
+    phi_i: str = typer.Option("0", "--phi-i", help="an elliptical fiber's orientation, as `simulate`'s (read by "
+                              "huang2022; the other models see phi_o - phi_i alone)"),
     resolution: str = typer.Option("400x100", help="lat-long bins N_PHIxN_THETA (as `simulate`)"),
     output: Path = typer.Option(..., "-o", "--output", help="output store: .zarr (directory) or .nc"),
     png: Optional[Path] = typer.Option(None, help="also write the lat-long picture here (.png, .pdf, .svg)"),
@@ -360,11 +362,12 @@ def model(
     fib = fiber_from(eta, beta, alpha_deg, mu_a, microfacets, aspect)
     options = model_options(name, option)
     theta(theta_i)
+    orientation = phi_i_option(phi_i)
     res = parse_resolution(resolution)
     _outputs(output, png, overwrite)
     with progress_bar(f"model {name}", unit="images") as bar:
         task = bar.add_task("model", total=1)
-        ds = models.get(name, fib, **options).image(theta_i, resolution=res)
+        ds = models.get(name, fib, **options).image(theta_i, resolution=res, phi_i=orientation)
         bar.update(task, completed=1)
     write_dataset(ds, output, png, overwrite)
 

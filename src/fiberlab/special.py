@@ -13,6 +13,8 @@ NaN or Inf for finite input in its stated domain: arguments of logs and square r
 ``gauss_legendre(n)``   numpy Gauss-Legendre nodes and weights on [-1, 1] (cached)
 ``expm1``, ``log1p``,   accurate e^y - 1, ln(1 + u) and ln(1 - e^-y) (Dr.Jit 1.5 has neither
 ``log1mexp``            expm1 nor log1p)
+``mix32(x)``            Murmur3's 32-bit finaliser of a UInt32 array (a hash: every bit of x
+                        stirred into every bit of the result)
 =====================  ======================================================================
 
 Accuracy of ``log_i0`` (docs/theory.md §1.2): the absolute error of ln I0 -- i.e. the relative error of
@@ -33,7 +35,7 @@ from .frame import wrap_pi
 
 __all__ = [
     "log_i0", "log_i0e", "csch", "log_csch", "wrapped_gaussian", "gauss_legendre",
-    "expm1", "log1p", "log1mexp",
+    "expm1", "log1p", "log1mexp", "mix32",
     "TINY_DENOMINATOR", "TINY_LOG_ARGUMENT", "TINY_FLOAT32", "TINY_FLOAT64",
 ]
 
@@ -299,3 +301,13 @@ def gauss_legendre(n: int = 70):
     if n < 1:
         raise ValueError(f"gauss_legendre needs n >= 1, got {n}")
     return _gauss_legendre(n)
+
+
+def mix32(x):
+    """Murmur3's 32-bit finaliser of the UInt32 array x: every bit of x stirred into every bit of the
+    result (the seed of a pseudo-random number that depends on x alone)."""
+    x = x ^ (x >> 16)
+    x = x * 0x85EBCA6B
+    x = x ^ (x >> 13)
+    x = x * 0xC2B2AE35
+    return x ^ (x >> 16)

@@ -28,7 +28,7 @@ import xarray as xr
 
 from ..errors import FiberlabError
 from ..grid import LOBES, LatLong
-from ..fiber import Fiber
+from ..fiber import Fiber, check_phi_i
 from .bestfit import AzimuthalOnly, BestFit, fit_separable
 from .measures import LOBES_TOTAL, MEASURES, measure_images
 
@@ -97,9 +97,9 @@ def sim_images(sim: xr.Dataset) -> np.ndarray:
 IMAGE_PATHS = ("bins", "points")
 
 
-def _image(model, theta_i: float, res, k: int, images: str = "bins") -> np.ndarray:
+def _image(model, theta_i: float, res, k: int, images: str = "bins", phi_i=0.0) -> np.ndarray:
     make = model.image_bins if images == "bins" else model.image
-    S = make(theta_i, resolution=res, supersample=k)["S"]
+    S = make(theta_i, resolution=res, supersample=k, phi_i=phi_i)["S"]
     if list(S.lobe.values) != list(LOBES):             # (the models' images are in LOBES order: no copy)
         S = S.sel(lobe=list(LOBES))
     return S.transpose("mu_a", "lobe", "theta_o", "phi").values
@@ -127,6 +127,7 @@ def model_images(sim: xr.Dataset, models: Sequence[str] | None = None, supersamp
 
     fib = fiber_of(sim)
     theta_i = float(sim.attrs["theta_i"])
+    phi_i = check_phi_i(sim.attrs.get("phi_i", 0.0))       # (simulations before ellipses: round)
     grid = LatLong(sim.sizes["phi"], sim.sizes["theta_o"])
     res = (grid.n_phi, grid.n_theta)
     k = supersample_for(fib, grid.n_theta) if supersample is None else int(supersample)
@@ -141,7 +142,7 @@ def model_images(sim: xr.Dataset, models: Sequence[str] | None = None, supersamp
         reg, opts = model_spec(name)
         t0 = time.perf_counter()
         try:
-            out[name] = _image(_models.get(reg, fib, **opts), theta_i, res, k, images)
+            out[name] = _image(_models.get(reg, fib, **opts), theta_i, res, k, images, phi_i)
         except FiberlabError:
             out[name] = None
         seconds[name] = time.perf_counter() - t0

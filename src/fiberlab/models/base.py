@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import backend as _backend
 from ..errors import FiberlabError
-from ..fiber import Fiber, check_resolution, check_theta, distinct_mu_a
+from ..fiber import Fiber, check_phi_i, check_resolution, check_theta, distinct_mu_a
 from ..frame import angles
 from ..grid import LOBES, LatLong
 from ..jit_inputs import public_call
@@ -80,6 +80,12 @@ class FiberModel:
     #: is a model of round fibers, and given an elliptical fiber computes the round one's S (the
     #: suite scores it so, as a circular approximation; a renderer's plugin refuses: docs/elliptical.md)
     elliptical_fibers: bool = False
+    #: whether S depends on an elliptical fiber's orientation phi_i, the azimuth of w_i from the
+    #: fiber frame's y axis, which is the major axis (docs/elliptical.md): such a model reads it
+    #: from w_i in eval/pdf/sample, and its lobes and images take ``phi_i`` (a number, or "uniform"
+    #: for the twisting fiber). Every other model sees phi_o - phi_i alone: its images accept
+    #: ``phi_i`` and do not depend on it
+    oriented: bool = False
 
     def __init__(self, fiber: Fiber, *, dtype: str = "float32", backend: str = "llvm"):
         if not isinstance(fiber, Fiber):
@@ -141,14 +147,16 @@ class FiberModel:
         share work (deon2011 and nonsep: the longitudinal functions)."""
         return self.eval(wi, wo), self.pdf(wi, wo)
 
-    def image(self, theta_i: float, resolution: Sequence[int] = (400, 100), supersample: int = 3) -> "xr.Dataset":
+    def image(self, theta_i: float, resolution: Sequence[int] = (400, 100), supersample: int = 3,
+              phi_i=0.0) -> "xr.Dataset":
         """The model on the simulator's lat-long grid: a Dataset with S (lobe, mu_a, theta_o, phi).
 
         Each bin holds the bin-average of S (``supersample``^2 points per bin, uniform in phi and
         in sin theta), which is what the simulator's histogram estimates; set supersample=1 for
-        the value at the bin centre.
+        the value at the bin centre. ``phi_i``: the orientation of an elliptical fiber, as the
+        simulator's (read by :attr:`oriented` models only).
         """
-        theta_i, g, th, ph = self.image_grid(theta_i, resolution, supersample)
+        theta_i, g, th, ph = self.image_grid(theta_i, resolution, supersample, phi_i)
         TH, PH = sub_sample_points(self.Float, th, ph)
         vals = self.lobes(dr.opaque(self.Float, theta_i, dr.width(TH)), TH, PH)
         return self.image_from_values(vals, g, th.shape[1], theta_i)
@@ -167,18 +175,21 @@ class FiberModel:
                 S[li, c] = np.asarray(means[c], dtype=np.float64).reshape(g.n_theta, g.n_phi)
         return self.image_dataset(S, g, theta_i)
 
-    def image_bins(self, theta_i: float, resolution: Sequence[int] = (400, 100), supersample: int = 3) -> "xr.Dataset":
+    def image_bins(self, theta_i: float, resolution: Sequence[int] = (400, 100), supersample: int = 3,
+                   phi_i=0.0) -> "xr.Dataset":
         """The bin averages of S on the simulator's grid, as :meth:`image` returns them (same
         Dataset), computed by whatever is the model's most accurate affordable way: this default is
         :meth:`image` itself (``supersample``^2 points per bin); the d'Eon family integrates N_p over
         each phi bin exactly and M_p over finer theta rows (:mod:`fiberlab.models.binned`). The
         suite's metrics call this."""
-        return self.image(theta_i, resolution=resolution, supersample=supersample)
+        return self.image(theta_i, resolution=resolution, supersample=supersample, phi_i=phi_i)
 
-    def image_grid(self, theta_i, resolution, supersample):
+    def image_grid(self, theta_i, resolution, supersample, phi_i=0.0):
         """(theta_i, grid, theta sub-samples (n_theta, k), phi sub-samples (n_phi, k)) of :meth:`image`:
-        k points per bin and axis, uniform in phi and in sin theta (equal solid angle)."""
+        k points per bin and axis, uniform in phi and in sin theta (equal solid angle); ``phi_i``
+        is checked (a number or "uniform")."""
         theta_i = check_theta("theta_i", theta_i)
+        check_phi_i(phi_i)
         n_phi, n_theta = check_resolution(resolution)
         distinct_mu_a(self.fiber.mu_a)
         self.prepare("eval")            # the tables first: none is built in the middle of the image's trace
@@ -203,9 +214,9 @@ class FiberModel:
                         aspect=self.fiber.aspect, theta_i=float(theta_i), **self.describe())
         return ds
 
-    def energies(self, theta_i: float, resolution: Sequence[int] = (800, 400)) -> dict[str, list[float]]:
+    def energies(self, theta_i: float, resolution: Sequence[int] = (800, 400), phi_i=0.0) -> dict[str, list[float]]:
         """Fraction of incident power in each lobe, {lobe: [per channel]}, by quadrature of S."""
-        ds = self.image(theta_i, resolution=resolution, supersample=2)
+        ds = self.image(theta_i, resolution=resolution, supersample=2, phi_i=phi_i)
         return {l: [float(x) for x in ds["energy"].sel(lobe=l).values] for l in ds.lobe.values}
 
     def describe(self) -> dict:

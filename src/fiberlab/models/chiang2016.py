@@ -402,14 +402,14 @@ class Chiang2016(FiberModel):
             dr.eval(acc, rest)
         return acc, rest
 
-    def image(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
+    def image(self, theta_i: float, resolution=(400, 100), supersample: int = 3, phi_i=0.0):
         """:meth:`FiberModel.image`, computed on the two axes separately. At one theta_i the far
         field factors exactly, S_p(theta_o, phi) = M_p(theta_i, theta_o) x 1/2 int A_p N_p dh (phi)
         (A_p and Phi depend on theta_i and h only), and on the tensor grid of sub-samples the bin
         average of a product of a theta factor and a phi factor is the product of their 1-D bin
         averages. Same numbers as the 2-D path (to float rounding) at ~n_theta times fewer
         h-integrals; the speed that makes chiang2016 affordable over the suite's whole grid."""
-        theta_i, g, th, ph = self.image_grid(theta_i, resolution, supersample)
+        theta_i, g, th, ph = self.image_grid(theta_i, resolution, supersample, phi_i)
         k = th.shape[1]
         F = self.Float
         acc, rest = self._azimuthal_uniform(theta_i, aligned(F, self._cast(ph.ravel())))

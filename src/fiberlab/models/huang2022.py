@@ -58,7 +58,17 @@ albedo: the energy the single-scattering microfacet model loses to masking and s
 back, as a stand-in for multiple scattering between facets. The simulator is single-scattering,
 so comparisons with it use the default.
 
-The elliptical cross-section of the paper is not implemented (docs/huang2022.md says why).
+**Elliptical fibers** (``Fiber(aspect=a)``, the paper's cross-section): the model works in the frame
+turned by phi_i about the axis, where w_i = (sin theta_i, cos theta_i, 0) as on the circle and the
+ellipse is turned by -phi_i (:class:`fiberlab.ellipse.RotatedEllipse`); phi_i is w_i's azimuth from
+the fiber frame's y axis, the major axis (``eval``, ``pdf``, ``sample``) or the ``phi_i`` of
+``lobes`` and the images. Every node is still an outward normal angle g in [-g_v, g_v] (the
+visibility conditions depend on the normal alone); the node's point is the ellipse's point of that
+normal, its weight (1 / 2W) rho(g) cos g dg (dh = rho cos g dg, rho the radius of curvature, 2W the
+intercepted width), the chords the ellipse's, and R's offset draw uniform in h over the visible
+points' offsets. ``phi_i="uniform"`` in the images is the twisting fiber: the orientations'
+average weighted by W (:data:`ORIENTATION_NODES` midpoints over [0, pi), as S(phi_i + pi) = S(phi_i)).
+The circle runs its old formulas (:class:`fiberlab.ellipse.Circle`).
 """
 from __future__ import annotations
 
@@ -68,7 +78,9 @@ import drjit as dr
 import numpy as np
 from scipy import sparse
 
+from ..ellipse import Circle, RotatedEllipse, projected_width
 from ..errors import FiberlabError
+from ..fiber import UNIFORM_ORIENTATION, check_phi_i
 from ..frame import direction
 from ..grid import LOBES, bin_index
 from ..lobes.rough_interface import (dot, facet_weight, half_vector_reflection, half_vector_refraction,
@@ -76,15 +88,15 @@ from ..lobes.rough_interface import (dot, facet_weight, half_vector_reflection, 
                                      sample_visible_facet, scattered_density, shading_frame, surface_event)
 from ..microfacets import DISTRIBUTIONS, ndf_log_derivative, smith_g1, visible_density
 from ..optics import fresnel_dielectric
-from ..special import TINY_DENOMINATOR
+from ..special import TINY_DENOMINATOR, mix32
 from ..jit_inputs import public_call
-from .base import BACKEND, DTYPE, FiberModel
+from .base import BACKEND, DTYPE, FiberModel, sub_sample_points
 from .options import Option
 
 __all__ = ["Huang2022", "radical_inverse", "PRIMES"]
 
-#: floor on the squared cross-section component of an internal direction (as the simulator's)
-_MIN_CROSS_SECTION2 = 1e-12
+#: orientations of the twisting fiber's image (``phi_i="uniform"``): midpoints over [0, pi)
+ORIENTATION_NODES = 16
 #: cosine grid of the energy-compensation tables
 _E_TABLE_SIZE = 65
 #: last-event facets per order of :meth:`Huang2022.image_bins` (shared out among the nodes) for
@@ -114,15 +126,6 @@ def radical_inverse(j, base: int, digits: int, Float):
         x = x // base
         f /= base
     return r
-
-
-def _mix(x):
-    """Murmur3's 32-bit finaliser: every bit of x stirred into every bit of the result."""
-    x = x ^ (x >> 16)
-    x = x * 0x85EBCA6B
-    x = x ^ (x >> 13)
-    x = x * 0xC2B2AE35
-    return x ^ (x >> 16)
 
 
 def _bucket(p: int) -> str:
@@ -178,6 +181,8 @@ class Huang2022(FiberModel):
 
     name = "huang2022"
     sample_dimensions = 3
+    elliptical_fibers = True
+    oriented = True
     options = (MAX_ORDER, R_NODES, SPACING, N_MIN, N_MAX, STOCHASTIC, STOCHASTIC_NODES, ENERGY_COMPENSATION,
                DTYPE, BACKEND, MICROFACETS)
 
@@ -211,6 +216,9 @@ class Huang2022(FiberModel):
                        inv_n=dr.opaque(F, 1.0 / self.n_nodes), r_n=dr.opaque(UInt32, self.r_nodes),
                        inv_r_n=dr.opaque(F, 1.0 / self.r_nodes),
                        mu=[dr.opaque(F, mu) for mu in fiber.mu_a])
+        # the ellipse's a^2 and 1 / a^2, opaque as the fiber's other numbers (None: the circle's formulas)
+        a2 = fiber.aspect * fiber.aspect
+        self._aspect2 = None if fiber.is_round else (dr.opaque(F, a2), dr.opaque(F, 1.0 / a2))
         self.lobe_names = tuple(dict.fromkeys(_bucket(p) for p in range(self.max_order + 1)))
         self._lattice_table = self._lattice_uniforms()
         self._r_share_table = self._r_shares()
@@ -314,6 +322,21 @@ class Huang2022(FiberModel):
         c = -tan_a * st_i / dr.maximum(ct_i, TINY_DENOMINATOR)
         return dr.acos(dr.clip(dr.maximum(c, 0.0), 0.0, 1.0))
 
+    def _section(self, cos_phi, sin_phi):
+        """The cross-section in the frame turned by phi_i (module docstring): the circle's formulas
+        for a round fiber, which has no orientation."""
+        if self._aspect2 is None:
+            return Circle
+        return RotatedEllipse(cos_phi, sin_phi, *self._aspect2)
+
+    def _orientation(self, phi_i):
+        """The section of a fixed orientation phi_i (a number) for :meth:`lobes` and the images
+        (opaque: every orientation runs the same kernels)."""
+        if self._aspect2 is None:
+            return Circle
+        F = self.Float
+        return self._section(dr.opaque(F, math.cos(phi_i)), dr.opaque(F, math.sin(phi_i)))
+
     def _shift(self, wi):
         """The lattice's rotation: None (the fixed lattice) or, with ``stochastic``, 1 + 2 max_order
         uniforms hashed from w_i's bits (the node offset, then one per facet dimension)."""
@@ -323,19 +346,24 @@ class Huang2022(FiberModel):
         F32 = self.mod.Float32
         key = UInt32(0x2545F491)
         for c, k in zip(wi, (0x9E3779B1, 0x85EBCA77, 0xC2B2AE3D)):
-            key = _mix(key ^ (dr.reinterpret_array(UInt32, F32(c)) * k))
-        return [self.Float(_mix(key + UInt32(0x27D4EB2F * (d + 1) & 0xFFFFFFFF)) >> 8) * (1.0 / (1 << 24))
+            key = mix32(key ^ (dr.reinterpret_array(UInt32, F32(c)) * k))
+        return [self.Float(mix32(key + UInt32(0x27D4EB2F * (d + 1) & 0xFFFFFFFF)) >> 8) * (1.0 / (1 << 24))
                 for d in range(1 + 2 * self.max_order)]
 
-    def _node(self, j, gv, shift):
-        """(weight, cos g, sin g) of node j of the TT+ rule, the midpoint rule in g over the visible
-        arc [-g_v, g_v] (rotated by the shift's first uniform), weight (1/2) cos g dg = (1/2) dh."""
+    def _node(self, j, gv, shift, section):
+        """(weight, cos g, sin g) of node j of the TT+ rule, the midpoint rule in the normal angle g
+        over the visible arc [-g_v, g_v] (rotated by the shift's first uniform), weight dh / 2W =
+        (1 / 2W) rho cos g dg (the circle: (1/2) cos g dg)."""
         u = (self.Float(j) + 0.5) * self._p["inv_n"]
         if shift is not None:
             u = u + shift[0]
             u = u - dr.floor(u)
         sg, cg = dr.sincos(gv * (2.0 * u - 1.0))
-        return cg * gv * self._p["inv_n"], cg, sg
+        w = cg * gv * self._p["inv_n"]
+        rho = section.radius(cg, sg)
+        if rho is not None:
+            w = w * rho / section.half_width
+        return w, cg, sg
 
     def _lattice(self, j, d, shift):
         """Uniform d of node j's internal facets (the table's radical inverse, rotated by the shift)."""
@@ -345,11 +373,11 @@ class Huang2022(FiberModel):
         u = u + shift[1 + d]
         return dr.minimum(u - dr.floor(u), _ONE_MINUS)
 
-    def _paths(self, j, st_i, ct_i, gv, shift):
+    def _paths(self, j, st_i, ct_i, gv, shift, section):
         """(node weight, [_Path per order 0 ... max_order]) of node j for w_i = (st_i, ct_i, 0)."""
         beta, dist, eta = self._p["beta"], self.fiber.microfacets, self._p["eta"]
         sa, ca = self._p["sin_a"], self._p["cos_a"]
-        w, cg, sg = self._node(j, gv, shift)
+        w, cg, sg = self._node(j, gv, shift, section)
         zero = 0.0 * st_i
         wi = (st_i, ct_i, zero)
         frame = shading_frame(cg, sg, sa, ca, inside=False)
@@ -364,20 +392,18 @@ class Huang2022(FiberModel):
         cos_on = dot(d, frame[0])
         T = surface_event(T, c, eta, cos_on, beta, dist, transmitted=True, ok=ok)
         T = dr.select(d[1] * cg + d[2] * sg < 0.0, T, 0.0)
-        py, pz, L = cg, sg, zero
+        (py, pz), L = section.point(cg, sg), zero
         for p in range(1, self.max_order + 1):
-            # chord to the next interface
-            a = dr.maximum(d[1] * d[1] + d[2] * d[2], _MIN_CROSS_SECTION2)
-            t = dr.maximum(-2.0 * (py * d[1] + pz * d[2]) / a, 0.0)
-            ny, nz = py + t * d[1], pz + t * d[2]
-            rn = dr.rsqrt(dr.maximum(ny * ny + nz * nz, TINY_DENOMINATOR))
-            py, pz, L = ny * rn, nz * rn, L + t
-            frame = shading_frame(py, pz, sa, ca, inside=True)
+            # chord to the next interface, and the outward normal there
+            py, pz, t = section.chord(py, pz, d[1], d[2])
+            L = L + t
+            ny, nz = section.normal(py, pz)
+            frame = shading_frame(ny, nz, sa, ca, inside=True)
             i = (-d[0], -d[1], -d[2])
             cos_in = dot(i, frame[0])
             T = dr.select(cos_in > 0.0, T, 0.0)
             g1 = smith_g1(cos_in, beta, dist)
-            paths.append(_Path(i, frame, py, pz, True, T, L, g1))
+            paths.append(_Path(i, frame, ny, nz, True, T, L, g1))
             if p == self.max_order:
                 break
             # internal reflection through a lattice facet
@@ -387,7 +413,7 @@ class Huang2022(FiberModel):
             d = reflect(i, m)
             cos_on = dot(d, frame[0])
             T = surface_event(T, c, 1.0 / eta, cos_on, beta, dist)
-            T = dr.select(d[1] * py + d[2] * pz < 0.0, T, 0.0)
+            T = dr.select(d[1] * ny + d[2] * nz < 0.0, T, 0.0)
         return w, paths
 
     # -- the last event: density of w_o and of the sampler's draw ----------------------------------------
@@ -436,6 +462,13 @@ class Huang2022(FiberModel):
         """T exp(-mu_a L) per channel."""
         return [T if mu == 0.0 else T * dr.exp(-op * L) for mu, op in zip(self.fiber.mu_a, self._p["mu"])]
 
+    def _visible_offsets(self, gv, section):
+        """(middle, half-width) of the offsets h of the visible arc's points (the circle: 0, sin g_v):
+        the range R's draw is uniform over."""
+        sv, cv = dr.sincos(gv)
+        lo, hi = section.point(cv, -sv)[1], section.point(cv, sv)[1]
+        return 0.5 * (lo + hi), 0.5 * (hi - lo)
+
     def _r_integrand(self, wi, wo, h, c, fr, jac, cg, sg, sa, ca, beta):
         """R at the entry point (cos g, sin g): (f, facing, cos_in, cos_m, G1(w_i)) with f the
         density of leaving into w_o there (zero where the point, the facet or w_o is on the wrong
@@ -450,15 +483,16 @@ class Huang2022(FiberModel):
         ok = facing & (c > 0.0) & (cos_m > 0.0) & (cos_on > 0.0) & (wo[1] * cg + wo[2] * sg > 0.0)
         return dr.select(ok, dens, 0.0), facing, cos_in, cos_m, g1
 
-    def _reflection(self, st_i, ct_i, gv, wo, want_pdf: bool):
-        """(R per channel, the R draw's density or None): S_R = int (1/2) cos g f_R(w_o | g) dg over the
-        visible arc, by r_nodes midpoints in t of g = g* + s tan t, with g* the point whose shading
+    def _reflection(self, st_i, ct_i, gv, wo, want_pdf: bool, section):
+        """(R per channel, the R draw's density or None): S_R = int (1 / 2W) rho cos g f_R(w_o | g) dg
+        over the visible arc (the circle: W = rho = 1), by r_nodes midpoints in t of g = g* + s tan t, with g* the point whose shading
         normal is nearest R's half vector and s the lobe's width in g, (2 / (k cos a rho))^(1/2) (k =
         d ln D / d cos at c0, the largest h.n_s; rho = |h_yz|): where D(h.n_s) falls by 1/e
         (Beckmann: ~ beta (c0^3 / (cos a rho))^(1/2); GGX widens where c0 is small). The nodes gather
         where the lobe is and the map's Cauchy tails cover GGX's; the half vector, Fresnel factor and
-        Jacobian do not depend on g. The draw's density (h uniform over the arc, a visible facet)
-        is the same integral of (1 / (2 sin g_v)) cos g D_i(h) J."""
+        Jacobian do not depend on g. The draw's density (h uniform over the visible points' offsets
+        [h_mid - h_half, h_mid + h_half], a visible facet) is the same integral of
+        (1 / (2 h_half)) rho cos g D_i(h) J."""
         F = self.Float
         beta, dist, eta = self._p["beta"], self.fiber.microfacets, self._p["eta"]
         sa, ca = self._p["sin_a"], self._p["cos_a"]
@@ -477,7 +511,8 @@ class Huang2022(FiberModel):
         s = dr.clip(dr.sqrt(2.0 / (k * dr.maximum(ca * rho, 1e-3))), _R_SCALE_MIN, 2.0)
         t_lo = dr.atan((-gv - g_star) / s)
         dt = (dr.atan((gv - g_star) / s) - t_lo) * self._p["inv_r_n"]
-        norm = 0.5 / dr.maximum(dr.sin(gv), TINY_DENOMINATOR)
+        norm = 0.5 / dr.maximum(self._visible_offsets(gv, section)[1], TINY_DENOMINATOR)
+        half = 0.5 / section.half_width
         n_mu = len(self.fiber.mu_a)
         n = max(dr.width(st_i), dr.width(wo[0]))
 
@@ -486,8 +521,11 @@ class Huang2022(FiberModel):
             g = g_star + s * x
             sg, cg = dr.sincos(g)
             weight = dt * s * (1.0 + x * x) * cg
+            rho = section.radius(cg, sg)
+            if rho is not None:
+                weight = weight * rho
             dens, facing, cos_in, cos_m, g1 = self._r_integrand(wi, wo, h, c, fr, jac, cg, sg, sa, ca, beta)
-            S = S + 0.5 * weight * dens * self._compensation(cos_in, False)
+            S = S + half * weight * dens * self._compensation(cos_in, False)
             if want_pdf:
                 q = q + dr.select(facing, weight * visible_density(cos_in, c, cos_m, beta, dist, g1), 0.0)
             return k + 1, S, q
@@ -496,10 +534,11 @@ class Huang2022(FiberModel):
                                 lambda k, S, q: k < self._p["r_n"], body, label="fiberlab.huang2022.r")
         return [S] * n_mu, (q * norm * jac if want_pdf else None)
 
-    def reflection_reference(self, theta_i: float, wo, nodes: int = 8192) -> np.ndarray:
+    def reflection_reference(self, theta_i: float, wo, nodes: int = 8192, phi_i: float = 0.0) -> np.ndarray:
         """S_R (first channel; R does not absorb) at w_i = (sin theta_i, cos theta_i, 0) and the
-        directions ``wo`` (3, n) by the plain midpoint rule in g on ``nodes`` nodes over the visible
-        arc, float64: the converged reference that R's node map is measured against (tests,
+        directions ``wo`` (3, n), both in the frame turned by ``phi_i`` (an elliptical fiber's
+        orientation), by the plain midpoint rule in g on ``nodes`` nodes over the visible arc,
+        float64: the converged reference that R's node map is measured against (tests,
         scripts/huang2022_r_rule.py)."""
         F64, UInt32 = self.mod.Float64, self.mod.UInt32
         f = self.fiber
@@ -517,9 +556,13 @@ class Huang2022(FiberModel):
         dens = self._r_integrand(i, o, h, c, fresnel_dielectric(c, f.eta), jacobian_reflection(o, h), cg, sg,
                                  sa, ca, f.beta)[0]
         vals = 0.5 * cg * dens * (2.0 * gv / nodes)
+        if not f.is_round:
+            a2 = f.aspect * f.aspect
+            section = RotatedEllipse(math.cos(phi_i), math.sin(phi_i), a2, 1.0 / a2)
+            vals = vals * section.radius(cg, sg) / section.half_width
         return np.asarray(dr.block_sum(vals, nodes), dtype=np.float64)
 
-    def _transmission(self, st_i, ct_i, gv, wo, shift, want_pdf: bool):
+    def _transmission(self, st_i, ct_i, gv, wo, shift, want_pdf: bool, section):
         """({lobe: [S per channel]} of TT and above, the T draw's density or None): S_p = sum_j w_j
         T_jp f_jp(w_o) over the nodes; the draw's density sum_j (1/N) sum_p P(p|j) q_jp(w_o) with
         P(p|j) = T_jp / sum_q T_jq (channel means)."""
@@ -532,7 +575,7 @@ class Huang2022(FiberModel):
 
         def body(j, *acc):
             acc = list(acc)
-            w, paths = self._paths(j, st_i, ct_i, gv, shift)
+            w, paths = self._paths(j, st_i, ct_i, gv, shift, section)
             tbar, qs = [], []
             for p, path in enumerate(paths[1:], start=1):
                 dens, q = self._exit(path, wo, want_pdf)
@@ -554,12 +597,13 @@ class Huang2022(FiberModel):
         S = {lobe: [acc[b * n_mu + c] for c in range(n_mu)] for b, lobe in enumerate(lobes)}
         return S, (acc[n_acc] * self._p["inv_n"] if want_pdf else None)
 
-    def _accumulate(self, st_i, ct_i, wo, shift, want_pdf: bool):
-        """({lobe: [S per channel]}, pdf or None) at w_i = (st_i, ct_i, 0) and w_o (both rotated to
-        phi_i = 0): pdf = c_R q_R + (1 - c_R) q_T, c_R the sampler's R share."""
+    def _accumulate(self, st_i, ct_i, wo, shift, want_pdf: bool, section):
+        """({lobe: [S per channel]}, pdf or None) at w_i = (st_i, ct_i, 0) and w_o (both in the
+        frame turned by phi_i, where ``section`` is the cross-section): pdf = c_R q_R + (1 - c_R) q_T,
+        c_R the sampler's R share."""
         gv = self._visible_half_arc(st_i, ct_i)
-        R, q_r = self._reflection(st_i, ct_i, gv, wo, want_pdf)
-        S, q_t = self._transmission(st_i, ct_i, gv, wo, shift, want_pdf)
+        R, q_r = self._reflection(st_i, ct_i, gv, wo, want_pdf, section)
+        S, q_t = self._transmission(st_i, ct_i, gv, wo, shift, want_pdf, section)
         S = {LOBES[0]: R, **S}
         pdf = None
         if want_pdf:
@@ -568,9 +612,12 @@ class Huang2022(FiberModel):
         return S, pdf
 
     # -- the suite's image: each node's last event integrated over the bins ---------------------------
-    def image_bins(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
+    def image_bins(self, theta_i: float, resolution=(400, 100), supersample: int = 3, phi_i=0.0):
         """The bin averages of S on the simulator's grid (:meth:`FiberModel.image_bins`), with the last
-        event integrated over each bin instead of evaluated at ``supersample``^2 points per bin.
+        event integrated over each bin instead of evaluated at ``supersample``^2 points per bin;
+        ``phi_i`` orients an elliptical fiber (a number, or "uniform": :meth:`orientations`, each
+        with the whole facet budget: a sixteenth each left R's image noisier than a 10^7-ray
+        simulation, docs/huang2022.md §1.1).
 
         S_p = sum_j w_j T_jp f_jp(w_o), and f_jp is the density of the direction in which the last
         facet sends the path's photon. So the bin average of S_p is sum_j w_j T_jp P_jp(bin) / Omega_bin,
@@ -582,16 +629,23 @@ class Huang2022(FiberModel):
         model's own, so this is the same model; the error is the facet set's (docs/huang2022.md
         §6.1: below a 1e7-ray simulation's noise). The cost does not grow with the image's
         sub-sampling (``supersample`` is not used)."""
-        theta_i, g, _, _ = self.image_grid(theta_i, resolution, 1)
+        theta_i, g, _, _ = self.image_grid(theta_i, resolution, 1, phi_i)
+        nodes = self.orientations(phi_i)
+        S = sum(w * self._bins_at(theta_i, g, phi) for phi, w in nodes)
+        return self._oriented(self.image_dataset(S, g, theta_i), phi_i)
+
+    def _bins_at(self, theta_i: float, g, phi_i: float) -> np.ndarray:
+        """:meth:`image_bins`' S (lobe, mu_a, theta_o, phi) at one orientation."""
         F, UInt32 = self.Float, self.mod.UInt32
         n_nodes = self.n_nodes
+        section = self._orientation(phi_i)
         facets = min(IMAGE_FACETS_PER_ORDER * max(1.0, self.fiber.beta / IMAGE_FACETS_BETA), IMAGE_FACETS_MAX)
         side = max(1, int(math.ceil(math.sqrt(facets / n_nodes))))
         per_node = side * side
         # the paths up to their last interface, once per node
         st_i, ct_i = F(math.sin(theta_i)), F(math.cos(theta_i))
         gv = self._visible_half_arc(st_i, ct_i)
-        w, paths = self._paths(dr.arange(UInt32, n_nodes), st_i, ct_i, gv, self._shift((st_i, ct_i, F(0.0))))
+        w, paths = self._paths(dr.arange(UInt32, n_nodes), st_i, ct_i, gv, self._shift((st_i, ct_i, F(0.0))), section)
         # every lane one (node, facet cell): stratified facet uniforms, shifted per node by the R2
         # sequence so that the nodes' facet sets do not repeat one another
         lane = dr.arange(UInt32, n_nodes * per_node)
@@ -634,7 +688,7 @@ class Huang2022(FiberModel):
             else:
                 hist = np.broadcast_to(np.ones(n_nodes) @ H, (n_mu, n_bins))
             S[li] += hist.reshape(n_mu, g.n_theta, g.n_phi) * inv_omega
-        return self.image_dataset(S, g, theta_i)
+        return S
 
     def _scatter_last(self, path: _Path, u1, u2):
         """(w_o, weight): the path's photon scattered at its last interface through the facet drawn
@@ -660,11 +714,47 @@ class Huang2022(FiberModel):
         return o, weight
 
     # -- the FiberModel interface ------------------------------------------------------------------------
-    def lobes(self, theta_i, theta_o, phi):
+    def orientations(self, phi_i) -> list[tuple[float, float]]:
+        """(phi_i, weight) of the orientations an image at ``phi_i`` averages: the one given (the
+        circle: 0, it has none), or for "uniform" the twisting fiber's ORIENTATION_NODES midpoints
+        over [0, pi) weighted by the width W(phi_i) each intercepts (weights summing to 1)."""
+        phi_i = check_phi_i(phi_i)
+        if self.fiber.is_round:
+            return [(0.0, 1.0)]
+        if phi_i != UNIFORM_ORIENTATION:
+            return [(phi_i, 1.0)]
+        phis = (np.arange(ORIENTATION_NODES) + 0.5) * (math.pi / ORIENTATION_NODES)
+        F64 = self.mod.Float64
+        w = np.asarray(projected_width(F64(np.sin(phis)), F64(np.cos(phis)), self.fiber.aspect ** 2), dtype=np.float64)
+        return list(zip(phis.tolist(), (w / w.sum()).tolist()))
+
+    def _oriented(self, ds, phi_i):
+        """The image with its orientation recorded (an elliptical fiber's)."""
+        if not self.fiber.is_round:
+            phi_i = check_phi_i(phi_i)
+            ds.attrs["phi_i"] = phi_i if isinstance(phi_i, str) else float(phi_i)
+        return ds
+
+    def lobes(self, theta_i, theta_o, phi, phi_i=0.0):
+        """:meth:`FiberModel.lobes`; ``phi_i`` orients an elliptical fiber (a number, or "uniform")."""
         st_i, ct_i = dr.sincos(theta_i)
         wo = direction(theta_o, phi)
-        S, _ = self._accumulate(st_i, ct_i, wo, self._shift((st_i, ct_i, 0.0 * st_i)), want_pdf=False)
-        return S
+        shift = self._shift((st_i, ct_i, 0.0 * st_i))
+        out = None
+        for phi_k, w in self.orientations(phi_i):
+            S, _ = self._accumulate(st_i, ct_i, wo, shift, False, self._orientation(phi_k))
+            if out is None and w == 1.0:
+                return S
+            out = {lobe: [w * c for c in chans] if out is None else [a + w * c for a, c in zip(out[lobe], chans)]
+                   for lobe, chans in S.items()}
+        return out
+
+    def image(self, theta_i: float, resolution=(400, 100), supersample: int = 3, phi_i=0.0):
+        """:meth:`FiberModel.image` at the orientation ``phi_i`` of an elliptical fiber."""
+        theta_i, g, th, ph = self.image_grid(theta_i, resolution, supersample, phi_i)
+        TH, PH = sub_sample_points(self.Float, th, ph)
+        vals = self.lobes(dr.opaque(self.Float, theta_i, dr.width(TH)), TH, PH, phi_i=phi_i)
+        return self._oriented(self.image_from_values(vals, g, th.shape[1], theta_i), phi_i)
 
     def _rotated(self, wi, wo):
         """(st_i, ct_i, w_o rotated by -phi_i about the axis, cos phi_i, sin phi_i)."""
@@ -681,14 +771,14 @@ class Huang2022(FiberModel):
 
     @public_call
     def eval(self, wi, wo):
-        st_i, ct_i, wo_r, _, _ = self._rotated(wi, wo)
-        S, _ = self._accumulate(st_i, ct_i, wo_r, self._shift(wi), want_pdf=False)
+        st_i, ct_i, wo_r, cp, sp = self._rotated(wi, wo)
+        S, _ = self._accumulate(st_i, ct_i, wo_r, self._shift(wi), False, self._section(cp, sp))
         return _sum(S)
 
     @public_call
     def eval_and_pdf(self, wi, wo):
-        st_i, ct_i, wo_r, _, _ = self._rotated(wi, wo)
-        S, pdf = self._accumulate(st_i, ct_i, wo_r, self._shift(wi), want_pdf=True)
+        st_i, ct_i, wo_r, cp, sp = self._rotated(wi, wo)
+        S, pdf = self._accumulate(st_i, ct_i, wo_r, self._shift(wi), True, self._section(cp, sp))
         return _sum(S), pdf
 
     @public_call
@@ -708,14 +798,15 @@ class Huang2022(FiberModel):
         st_i, ct_i, _, cp, sp = self._rotated(wi, None)
         n = max(dr.width(u[0]), dr.width(st_i))
         st_i, ct_i = st_i + dr.zeros(F, n), ct_i + dr.zeros(F, n)
+        section = self._section(cp, sp)
         gv = self._visible_half_arc(st_i, ct_i)
         sv = dr.sin(gv)
         c_r = self._r_share(st_i)
         pick_r = u[0] < c_r
         v = dr.minimum(dr.select(pick_r, u[0] / c_r, (u[0] - c_r) / (1.0 - c_r)), _ONE_MINUS)
-        # R: the entry point h uniform over the arc, a visible facet there
-        sg = (2.0 * v - 1.0) * sv
-        cg = dr.sqrt(dr.maximum(1.0 - sg * sg, 0.0))
+        # R: the entry point's offset h uniform over the visible points', a visible facet there
+        h_mid, h_half = self._visible_offsets(gv, section)
+        cg, sg = section.normal(*section.front_point(h_mid + (2.0 * v - 1.0) * h_half))
         wi_r = (st_i, ct_i, 0.0 * st_i)
         frame = shading_frame(cg, sg, self._p["sin_a"], self._p["cos_a"], inside=False)
         o_r = self._draw_last(_Path(wi_r, frame, cg, sg, False, None, None), u[1], u[2])
@@ -723,7 +814,7 @@ class Huang2022(FiberModel):
         x = v * self.n_nodes
         j = dr.minimum(UInt32(x), self.n_nodes - 1)
         target = dr.clip(x - F(j), 0.0, 1.0)
-        _, paths = self._paths(j, st_i, ct_i, gv, self._shift(wi))
+        _, paths = self._paths(j, st_i, ct_i, gv, self._shift(wi), section)
         tbar = [sum(self._channels(path.T, path.L)) for path in paths[1:]]
         tot = sum(tbar)
         target = target * tot

@@ -270,14 +270,14 @@ class ProductModel(ComposedModel):
             return self._table_lobes(theta_i, theta_o, phi, self.lobe_names, ms)
         return self._quadrature_lobes(theta_i, theta_o, phi)
 
-    def image_bins(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
+    def image_bins(self, theta_i: float, resolution=(400, 100), supersample: int = 3, phi_i=0.0):
         """:meth:`FiberModel.image_bins` by :func:`fiberlab.models.binned.binned_lobes`: N_p
         integrated over each phi bin exactly (orders the table does not hold) and M_p averaged over
         finer theta rows, the azimuthal factors shared by every model of this formula at the same
         material and theta_i. Same Dataset as :meth:`image`."""
         from .binned import binned_lobes
 
-        theta_i, g, _, _ = self.image_grid(theta_i, resolution, 1)
+        theta_i, g, _, _ = self.image_grid(theta_i, resolution, 1, phi_i)
         constant = all(not self.lobe_table[p].geometry.depends_on for p in (0, 1, 2))
         S = binned_lobes(self, theta_i, g, max(1, int(supersample)), constant_geometry=constant)
         return self.image_dataset(S, g, theta_i)

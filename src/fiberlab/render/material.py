@@ -76,9 +76,10 @@ class HairMaterial:
     sigma_a      None       RGB absorption per unit fiber radius; replaces the melanins if given
     microfacets  beckmann   the microfacet distribution (``beckmann`` or ``ggx``; the models that
                             read it declare it as an option)
-    aspect_ratio 1.0        minor / major axis of the cross-section (docs/elliptical.md): a strand
-                            twists, so a model of elliptical fibers renders the orientation average
-                            (fiberlab2026); the round models take 1 only
+    aspect_ratio 1.0        minor / major axis of the cross-section (docs/elliptical.md): a model of
+                            elliptical fibers renders it, fiberlab2026 as the twisting fiber's
+                            orientation average, huang2022 at a random orientation per curve
+                            segment (a strand that twists); the round models take 1 only
     ===========  =========  ====================================================================
     """
 
@@ -173,6 +174,7 @@ def material_table() -> list[tuple[str, str, str, str]]:
         ("sigma_a", "rgb", "none", "absorption per unit fiber radius (replaces the melanins)"),
         ("eumelanin", "float", f"{m.eumelanin:g}", "eumelanin concentration: sigma_a += eu (0.419, 0.697, 1.37)"),
         ("pheomelanin", "float", f"{m.pheomelanin:g}", "pheomelanin concentration: sigma_a += pheo (0.187, 0.4, 1.05)"),
-        ("aspect_ratio", "float", f"{m.aspect_ratio:g}", "minor / major axis of the cross-section; < 1: the "
-                                                          "twisting elliptical fiber (fiberlab2026 only)"),
+        ("aspect_ratio", "float", f"{m.aspect_ratio:g}", "minor / major axis of the cross-section; < 1: an "
+                                                          "elliptical fiber (fiberlab2026: twisting; huang2022: "
+                                                          "oriented per curve segment)"),
     ]

@@ -21,6 +21,15 @@ local z (as its ``hair`` plugin); fiberlab's fiber frame has the axis along x, s
 = (y, x, z)_Mitsuba and θ, φ carry over unchanged. ``si.wi`` (the path's camera side) is
 fiberlab's ω_i.
 
+Orientation: that frame turns with the hit point about the fiber (its z is the hit's normal), which
+a round fiber does not see. An elliptical fiber's :attr:`~fiberlab.models.base.FiberModel.oriented`
+model (huang2022) needs the major axis as the frame's y axis, so the plugin turns both directions
+about the axis onto the strand's frame: the major axis lies at the angle ψ from a reference
+perpendicular to the tangent (the world axis least aligned with the tangent, made perpendicular to
+it), with ψ uniform in [0, π) per curve segment (a hash of ``si.prim_index``): each segment of a
+strand at its own orientation, a hair that twists along its length (:func:`strand_major_axis`).
+fiberlab2026 models the twisting fiber's average and needs no orientation.
+
 Random numbers: the sampler uses six; Mitsuba passes three (``sample1``, ``sample2``). Each is
 split into two by de-interleaving the bits of its 24-bit fixed-point value (pbrt's DemuxFloat):
 six uniforms with 12 bits each, ample for a direction (the bins of a chi-square test are 2⁶ times
@@ -33,6 +42,7 @@ material in float64 outside the AD graph.
 from __future__ import annotations
 
 import copy
+import math
 import os
 import threading
 from dataclasses import dataclass, replace
@@ -44,6 +54,7 @@ from ..cache import Cache
 from ..errors import FiberlabError
 from ..fiber import Fiber
 from ..models.options import option_table
+from ..special import mix32
 from .material import (EUMELANIN_SIGMA_A, MATERIAL_KEYS, PHEOMELANIN_SIGMA_A, HairMaterial, check_cross_section,
                        material_table, sigma_a_from_melanin)
 
@@ -66,6 +77,21 @@ def plugin_model(plugin: str) -> str | None:
     if not isinstance(plugin, str) or not plugin.startswith(PREFIX):
         return None
     return plugin[len(PREFIX):] if plugin in plugin_names() else None
+
+
+def strand_major_axis(tangent, prim_index):
+    """The major axis (world space, unit, perpendicular to ``tangent``) of the curve segment
+    ``prim_index``: at the angle psi = pi * hash(prim_index) / 2^32 from the reference, the world axis
+    least aligned with the tangent made perpendicular to it (module docstring, "Orientation")."""
+    t = dr.normalize(tangent)
+    ax, ay, az = dr.abs(t.x), dr.abs(t.y), dr.abs(t.z)
+    e = dr.select((ax <= ay) & (ax <= az), mi.Vector3f(1, 0, 0),
+                  dr.select(ay <= az, mi.Vector3f(0, 1, 0), mi.Vector3f(0, 0, 1)))
+    r = dr.normalize(e - dr.dot(e, t) * t)
+    b = dr.cross(t, r)
+    psi = mi.Float(mix32(mi.UInt32(prim_index) * 0x9E3779B1 + 0x7F4A7C15) >> 8) * (math.pi / (1 << 24))
+    s, c = dr.sincos(psi)
+    return c * r + s * b
 
 
 def _demux(u, UInt32, Float):
@@ -429,6 +455,37 @@ class FiberBSDF(mi.BSDF):
         F = self.model.Float
         return (F(v.y), F(v.x), F(v.z))
 
+    def _turn(self, si):
+        """(cos, sin) of the strand's major axis about the fiber axis in :meth:`_fiber`'s frame, or
+        None where the model sees no orientation (module docstring, "Orientation")."""
+        if not (self.model.oriented and self.material.material.aspect_ratio != 1.0):
+            return None
+        major = si.to_local(strand_major_axis(si.to_world(mi.Vector3f(0, 1, 0)), si.prim_index))
+        F = self.model.Float
+        y, z = F(major.x), F(major.z)          # fiberlab's (y, z) = Mitsuba's local (x, z)
+        inv = dr.rsqrt(dr.maximum(y * y + z * z, 1e-12))
+        return y * inv, z * inv
+
+    @staticmethod
+    def _to_strand(v, turn):
+        """A fiber-frame direction in the strand's frame (its y axis the major axis)."""
+        if turn is None:
+            return v
+        c, s = turn
+        return (v[0], c * v[1] + s * v[2], c * v[2] - s * v[1])
+
+    @staticmethod
+    def _from_strand(v, turn):
+        if turn is None:
+            return v
+        c, s = turn
+        return (v[0], c * v[1] - s * v[2], s * v[1] + c * v[2])
+
+    def _directions(self, si, wo):
+        """(w_i, w_o) of the model: fiber frame, turned onto the strand's orientation."""
+        turn = self._turn(si)
+        return self._to_strand(self._fiber(si.wi), turn), self._to_strand(self._fiber(wo), turn)
+
     def _spectrum(self, channels, active):
         value = mi.Spectrum([mi.Float(c) for c in channels])
         return dr.select(active, value, 0.0)
@@ -444,7 +501,9 @@ class FiberBSDF(mi.BSDF):
             u_g1, u_g2 = _demux(F(sample2.x), UInt32, F)
             u_m1, u_m2 = _demux(F(sample2.y), UInt32, F)
             u = [u_h, u_p, u_g1, u_g2, u_m1, u_m2]
-        wo, weight, pdf = m.sample(self._fiber(si.wi), u, **self.material.sample_kwargs())
+        turn = self._turn(si)
+        wo, weight, pdf = m.sample(self._to_strand(self._fiber(si.wi), turn), u, **self.material.sample_kwargs())
+        wo = self._from_strand(wo, turn)
         bs = dr.zeros(mi.BSDFSample3f)
         pdf = mi.Float(pdf)
         ok = active & (pdf > 0.0) & dr.isfinite(pdf)
@@ -459,15 +518,15 @@ class FiberBSDF(mi.BSDF):
         return bs, dr.select(dr.isfinite(w), w, 0.0)
 
     def eval(self, ctx, si, wo, active=True):
-        value = self._spectrum(self.model.eval(self._fiber(si.wi), self._fiber(wo)), active)
+        value = self._spectrum(self.model.eval(*self._directions(si, wo)), active)
         return dr.select(dr.isfinite(value), value, 0.0)
 
     def pdf(self, ctx, si, wo, active=True):
-        pdf = mi.Float(self.model.pdf(self._fiber(si.wi), self._fiber(wo)))
+        pdf = mi.Float(self.model.pdf(*self._directions(si, wo)))
         return dr.select(active & dr.isfinite(pdf), pdf, 0.0)
 
     def eval_pdf(self, ctx, si, wo, active=True):
-        S, pdf = self.model.eval_and_pdf(self._fiber(si.wi), self._fiber(wo))
+        S, pdf = self.model.eval_and_pdf(*self._directions(si, wo))
         value = self._spectrum(S, active)
         pdf = mi.Float(pdf)
         return dr.select(dr.isfinite(value), value, 0.0), dr.select(active & dr.isfinite(pdf), pdf, 0.0)

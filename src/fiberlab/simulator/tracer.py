@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import drjit as dr
 import numpy as np
 
+from ..ellipse import mean_projected_width, projected_width
 from ..fiber import UNIFORM_ORIENTATION
 from ..grid import LatLong, bin_index
 from ..microfacets import sample_slope, smith_g1
@@ -285,15 +286,6 @@ def path_rng(mod, seed, path):
     return rng
 
 
-def mean_projected_width(aspect: float) -> float:
-    """The mean over orientations of the ellipse's projected half-width
-    W(phi) = sqrt(sin^2 phi + aspect^2 cos^2 phi): (2 / pi) E(1 - aspect^2), E the complete
-    elliptic integral of the second kind (1 for the circle)."""
-    from scipy.special import ellipe
-
-    return 2.0 / math.pi * float(ellipe(1.0 - aspect * aspect))
-
-
 def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float, beta: float,
                 alpha: float, lay: Layout, analog_mu: float | None = None,
                 microfacets: str = "beckmann", aspect: float = 1.0, phi_i=0.0) -> "Paths":
@@ -427,12 +419,6 @@ def trace_batch(mod, first_ray: int, count: int, seed_state, theta_i, eta: float
         n_pass += 1
         max_iter = pass_length(n_pass, n_alive, done)
     return out
-
-
-def projected_width(sin_phi, cos_phi, aspect2):
-    """The half-width sqrt(sin^2 phi + aspect^2 cos^2 phi) of the ellipse y^2 + z^2 / aspect^2 = 1
-    seen along the cross-section direction (cos phi, sin phi)."""
-    return dr.sqrt(sin_phi * sin_phi + aspect2 * cos_phi * cos_phi)
 
 
 def ellipse_entry(h, cos_phi, sin_phi, aspect2, inv_aspect):

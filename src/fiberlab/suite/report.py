@@ -574,7 +574,8 @@ def cross_section_table(ds, status) -> Section:
                   f"values with metrics where the simulation puts at least {HEADLINE_MIN_ENERGY:g} of the power into "
                   "the lobe: the median relative L1 error, and the fraction of lobe energies within "
                   f"{ENERGY_REL_TOL:.0%} + {ENERGY_ABS_TOL:g}. The round models see no aspect: on ellipses they are "
-                  "scored as a circular approximation; fiberlab2026's table on an ellipse is the twisting fiber's.")
+                  "scored as a circular approximation; huang2022 is the paper's ellipse at the task's orientation; "
+                  "fiberlab2026's table on an ellipse is the twisting fiber's.")
     rows = ["<table><tr><th>cross-section</th><th>model</th>"
             + "".join(f"<th>{l} rel L1 median</th>" for l in REPORT_LOBES)
             + "".join(f"<th>{l} energy within</th>" for l in REPORT_LOBES) + "<th>n</th></tr>"]

@@ -23,11 +23,11 @@ from .table import FITTED_GEOMETRY, R_IMAGE_MAX_SUB, R_IMAGE_PER_BETA, bin_profi
 __all__ = ["image", "shaped_image", "reflection_image"]
 
 
-def image(model, theta_i: float, resolution=(400, 100), supersample: int = 3):
+def image(model, theta_i: float, resolution=(400, 100), supersample: int = 3, phi_i=0.0):
     """:meth:`~fiberlab.models.base.FiberModel.image` with the lobe weights and shapes of this one theta_i (two energy
     nodes simulated, not the whole table): TRRT and rest at k x k point samples per bin, R by
     :func:`reflection_image`, TT and TRT by :func:`shaped_image`."""
-    theta_i, g, th, ph = model.image_grid(theta_i, resolution, supersample)
+    theta_i, g, th, ph = model.image_grid(theta_i, resolution, supersample, phi_i)
     k = th.shape[1]
     F = model.Float
     i_theta, i_phi = sub_sample_indices(dr.uint32_array_t(F), g.n_theta, k, g.n_phi, k)

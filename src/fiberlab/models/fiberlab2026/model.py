@@ -312,8 +312,9 @@ class FiberLab2026(ComposedModel):
     def lobes_with(self, theta_i, theta_o, phi, ms=None) -> dict[str, list]:
         return self.lobes_2026(theta_i, theta_o, phi, ms)
 
-    def image(self, theta_i: float, resolution=(400, 100), supersample: int = 3):
-        """:meth:`FiberModel.image` by fiberlab2026's own image path (:func:`.image.image`)."""
+    def image(self, theta_i: float, resolution=(400, 100), supersample: int = 3, phi_i=0.0):
+        """:meth:`FiberModel.image` by fiberlab2026's own image path (:func:`.image.image`); an
+        elliptical fiber's tables are the twisting fiber's, whatever ``phi_i``."""
         from .image import image
 
-        return image(self, theta_i, resolution, supersample)
+        return image(self, theta_i, resolution, supersample, phi_i)
