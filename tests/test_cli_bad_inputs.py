@@ -54,6 +54,7 @@ def ws(tmp_path_factory):
     (d / "garbage.nc").write_bytes(b"this is not netcdf")
     (d / "garbage.hair").write_bytes(b"HAIRnonsense")
     (d / "exists.png").write_bytes(b"\x89PNG\r\n\x1a\n an existing picture")
+    (d / "exists.fl2026").write_bytes(b"FLB2026\0 an existing C++ table")
     (d / "report_full").mkdir()
     (d / "report_full" / "index.html").write_text("an existing report")
     (d / "notadir").write_text("a file where a directory is expected")
@@ -188,6 +189,9 @@ CASES = {
     "table beta 0": ["table", "--beta", "0", "-o", "new.nc"],
     "table mu_a negative": ["table", "--mu-a", "-1", "-o", "new.nc"],
     "table bad suffix": ["table", "-o", "new.txt"],
+    "table cpp bad suffix": ["table", "-o", "new.nc", "--cpp", "new.bin"],
+    "table cpp existing": ["table", "-o", "new.nc", "--cpp", "exists.fl2026"],
+    "table cpp two channels": ["table", "--mu-a", "0,1", "-o", "new.nc", "--cpp", "new.fl2026"],
     "table no output": ["table"],
     "model microfacets unknown": MODEL + ["--microfacets", "blinn", "-o", "new.zarr"],
     "model no name": ["model", "-o", "new.zarr"],

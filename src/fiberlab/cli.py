@@ -604,6 +604,8 @@ def table(
     microfacets: str = typer.Option("beckmann", "--microfacets", help=MICROFACETS_HELP),
     aspect: float = typer.Option(1.0, "--aspect", help=ASPECT_HELP),
     output: Path = typer.Option(..., "-o", "--output", help="the table file: .nc (netCDF) or .zarr"),
+    cpp: Optional[Path] = typer.Option(None, "--cpp", help="also write the table file the C++ header's fiberlab2026 "
+                                       "reads (.fl2026; docs/cpp.md)"),
     overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
 ):
     """Measure a model's table with the simulator and write it (a model or plugin given the file starts
@@ -614,6 +616,10 @@ def table(
     if not (fib.eta > 1.0 and fib.beta > 0.0):
         raise FiberlabError(f"fiberlab2026 needs eta > 1 and beta > 0 (got eta = {fib.eta:g}, beta = {fib.beta:g})")
     check_output(output, STORE_SUFFIXES, overwrite=overwrite, what="--output")
+    if cpp is not None:
+        check_output(cpp, (".fl2026",), overwrite=overwrite, what="--cpp")
+        if len(fib.mu_a) not in (1, 3):
+            raise FiberlabError(f"--cpp: the C++ models take one or three mu_a values, got {len(fib.mu_a)}")
     from .io import save
     from .tables.fiberlab2026 import build_table
 
@@ -623,6 +629,12 @@ def table(
         bar.update(task, completed=1)
     save(tab.to_dataset(), output, overwrite=overwrite)
     console.print(f"wrote {output} ({tab.theta.size} nodes, {tab.seconds:.1f} s of simulation)")
+    if cpp is not None:
+        from . import models
+        from .cpp import export_tables
+
+        export_tables(models.get("fiberlab2026", fib, dtype="float64", table=tab), cpp)
+        console.print(f"wrote {cpp} (the C++ header's fiberlab2026 table, docs/cpp.md)")
 
 
 def _render_options(sc, model: str, pairs, all_columns: bool = False) -> dict:
@@ -639,7 +651,7 @@ def _render_options(sc, model: str, pairs, all_columns: bool = False) -> dict:
 
 @app.command()
 def bench(
-    what: str = typer.Argument("all", help="simulate, eval, sample, render, grid, table or all (all but grid)"),
+    what: str = typer.Argument("all", help="simulate, eval, sample, render, grid, table, cpp or all (all but grid)"),
     rays: str = typer.Option("2**23", help="paths per timed simulator run (a number such as 8e6, or 2**23)"),
 ):
     """Throughput benchmarks; every line ends with a ratio against a peer measured in the same run."""

@@ -700,8 +700,18 @@ def bench_table(rays: int, out, repeats: int = 3) -> dict:
     return results
 
 
+def bench_cpp(rays: int, out, repeats: int = 5) -> dict:
+    """The C++ header (cpp/, docs/cpp.md): single-thread evals/s and samples/s of nonsep,
+    fiberlab2026 and deon2011 against the header's own chiang2016, each against the Python model
+    per core, and nonsep's material build time against its goals (:func:`fiberlab.cpp.bench`).
+    Needs a C++17 compiler (``c++``, or ``$CXX``)."""
+    from .. import cpp
+
+    return cpp.bench(EVAL_MATERIAL, out=out, repeats=repeats)
+
+
 BENCHES = {"simulate": bench_simulate, "eval": bench_eval, "sample": bench_sample, "render": bench_render,
-           "grid": bench_grid, "table": bench_table}
+           "grid": bench_grid, "table": bench_table, "cpp": bench_cpp}
 #: benchmarks that "all" leaves out (``grid`` takes ~20 min on a loaded 2-core machine)
 NOT_IN_ALL = ("grid",)
 
