@@ -241,7 +241,7 @@ class Sampler:
 
 
 #: (model, beta, theta_i, alpha_deg, mu_a, samples); chiang2016's eval + pdf cost ~3x nonsep's
-CHI2_FAST = [("chiang2016", 0.3, 0.5, -2.0, 0.5, 200_000), ("nonsep", 0.3, 0.5, 2.0, 0.0, 1_000_000)]
+CHI2_FAST = [("nonsep", 0.3, 0.5, 2.0, 0.0, 1_000_000)]
 #: chiang2016 at beta 0.1 and 0.3 (at 0.04 its pdf sums over ~300 offsets: 4 min per case), the others at 0.04, 0.3
 CHI2_SLOW = [(m, b, t, a, mu, 1_000_000 if m == "chiang2016" else 2_000_000) for m in cpp.MODELS
              for b in ((0.1, 0.3) if m == "chiang2016" else (0.04, 0.3))

@@ -186,6 +186,7 @@ def test_harness_rejects_the_circles_r_draw_on_the_ellipse():
     assert not ok, p
 
 
+@pytest.mark.slow
 def test_sampled_furnace_is_the_integral_of_s_on_the_ellipse():
     m = _model(0.6, mu_a=(0.0,))
     mean, se = weight_moments(m, 0.5, 50_000, lambda wo: np.ones_like(wo[0]), seed=11, phi_i=1.0)

@@ -64,10 +64,10 @@ def assert_same_images(tmp_path, seeds) -> None:
         assert a.shape == (16, 16, 3) and np.array_equal(a, b), (s, float(np.abs(a - b).max()))
 
 
-def test_ten_children_load_with_mitsubas_default_loaders(tmp_path):
-    """Ten children, five mi.load_dict and five mi.load_file; the first two compared with the
+def test_six_children_load_with_mitsubas_default_loaders(tmp_path):
+    """Six children, three mi.load_dict and three mi.load_file; the first two compared with the
     prepared path. The hundred-child run is in `make test-slow`."""
-    results = run_children(range(10), ["--save", str(tmp_path / "default-{seed}.npy")])
+    results = run_children(range(6), ["--save", str(tmp_path / "default-{seed}.npy")])
     assert_no_crash(results)
     assert_built_by_the_builder(results)
     assert_same_images(tmp_path, [0, 1])

@@ -259,7 +259,21 @@ def test_an_elliptical_huang2022_plugin_is_the_model_in_the_strands_frame(mi):
     np.testing.assert_allclose(value, ref, rtol=2e-5, atol=1e-6)
     plain = np.array([np.asarray(x) for x in model.eval((F(wi[1]), F(wi[0]), F(wi[2])), (F(wo[1]), F(wo[0]), F(wo[2])))])
     assert np.abs(plain - value).max() > 0.05 * np.abs(value).max()
-    # sampled directions come back in the local frame: eval of the sample over its pdf is its weight
+
+
+@pytest.mark.slow
+def test_an_elliptical_huang2022_plugins_samples_come_back_in_the_local_frame(mi):
+    """Sampled directions are turned back from the strand's frame: eval at the sample over its pdf
+    is its weight, and pdf at the sample is the sample's pdf."""
+    import drjit as dr
+
+    bsdf = mi.load_dict({"type": "fiberlab_huang2022", **MATERIAL, "aspect_ratio": 0.6})
+    rng = np.random.default_rng(3)
+    n = 400
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wi = mi.Vector3f(_directions(n, rng))
+    si.sh_frame = mi.Frame3f(mi.Vector3f(1, 0, 0), mi.Vector3f(0, 1, 0), mi.Vector3f(0, 0, 1))
+    si.prim_index = mi.UInt32(np.arange(n, dtype=np.uint32) * 7)
     u1, u2 = mi.Float(rng.random(n, dtype=np.float32)), mi.Point2f(rng.random((2, n), dtype=np.float32))
     bs, w = bsdf.sample(mi.BSDFContext(), si, u1, u2)
     ok = np.asarray(bs.pdf) > 0

@@ -745,8 +745,12 @@ class Huang2022(FiberModel):
             S, _ = self._accumulate(st_i, ct_i, wo, shift, False, self._orientation(phi_k))
             if out is None and w == 1.0:
                 return S
+            # one orientation per kernel, its weight opaque: the twisting fiber's 16 orientations run
+            # one compiled kernel 16 times instead of compiling one with 16 copies of the node loops
+            w = dr.opaque(self.Float, w)
             out = {lobe: [w * c for c in chans] if out is None else [a + w * c for a, c in zip(out[lobe], chans)]
                    for lobe, chans in S.items()}
+            dr.eval(out)
         return out
 
     def image(self, theta_i: float, resolution=(400, 100), supersample: int = 3, phi_i=0.0):
