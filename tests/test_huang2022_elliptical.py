@@ -233,6 +233,24 @@ def test_agrees_with_the_simulators_ellipse(aspect, phi_i, theta_i, rays):
     assert not _energy_ok(out["round"][1], sim_E), (out["round"], sim_E)
 
 
+def test_the_orientation_has_the_simulators_sign():
+    """At phi_i = 0.7 the lobes are asymmetric in phi, and phi_i -> -phi_i mirrors them: the
+    model's TT at the simulation's phi_i is far closer to the simulated ellipse than at -phi_i (the
+    control, which an energy check cannot tell apart)."""
+    from fiberlab.analysis.measures import relative_l1
+    from fiberlab.grid import LatLong
+
+    res = (120, 60)
+    fib = _fiber(0.6, mu_a=(0.0,))
+    sim = fl.simulate(fib, 0.5, rays=400_000, seed=3, resolution=res, phi_i=0.7)
+    m = fl.models.get("huang2022", fib)
+    g = LatLong(*res)
+    tt = sim["S"].sel(lobe="TT", mu_a=0.0).values
+    err = {p: relative_l1(m.image(0.5, resolution=res, supersample=1, phi_i=p)["S"].sel(lobe="TT", mu_a=0.0).values,
+                          tt, g.solid_angle) for p in (0.7, -0.7)}
+    assert err[0.7] < 0.15 and err[-0.7] > 2 * err[0.7], err
+
+
 @pytest.mark.parametrize("phi_i", [float("nan"), float("inf"), "sideways", None])
 def test_bad_orientations_are_clear_errors(phi_i):
     m = _model(0.7)
