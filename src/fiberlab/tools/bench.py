@@ -704,9 +704,12 @@ def bench_cpp(rays: int, out, repeats: int = 5) -> dict:
     """The C++ header (cpp/, docs/cpp.md): single-thread evals/s and samples/s of nonsep,
     fiberlab2026 and deon2011 against the header's own chiang2016, each against the Python model
     per core, and nonsep's material build time against its goals (:func:`fiberlab.cpp.bench`).
-    Needs a C++17 compiler (``c++``, or ``$CXX``)."""
+    Needs a C++17 compiler (``c++``, or ``$CXX``); without one it says so and measures nothing."""
     from .. import cpp
 
+    if cpp.compiler() is None:
+        _print(out, "cpp: no C++ compiler found ($CXX, c++, g++, clang++): skipped")
+        return {}
     return cpp.bench(EVAL_MATERIAL, out=out, repeats=repeats)
 
 
