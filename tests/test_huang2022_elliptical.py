@@ -88,39 +88,42 @@ def test_lobes_at_phi_i_are_eval_with_w_i_at_that_azimuth():
     dr.eval()
 
 
-def _mirror(v):
-    return (v[0], v[1], -v[2])
-
-
-def _turn(v, a):
-    c, s = math.cos(a), math.sin(a)
-    return (v[0], c * v[1] - s * v[2], s * v[1] + c * v[2])
+def _r(model, ti, to, phi, phi_i):
+    F = model.Float
+    return np.asarray(model.lobes(F(ti), F(to), F(phi), phi_i=phi_i)["R"][0], dtype=np.float64)
 
 
 def test_r_is_mirror_symmetric_and_half_turn_invariant():
-    """z -> -z maps the ellipse onto itself, and so does the half turn about the axis: R (which has
-    no lattice) at mirrored or half-turned directions is R, to float rounding. Control: a quarter
-    turn is not a symmetry of the ellipse."""
-    f = _fiber(0.55, mu_a=(0.0,))
-    m = fl.models.get("huang2022", f, max_order=1, n_min=4, n_max=4)
-    import drjit as dr
-
-    wi, wo = _directions(3000, 7), _directions(3000, 8)
-
-    def R(a, b):
-        st, ct, wo_r, cp, sp = m._rotated(a, b)
-        gv = m._visible_half_arc(st, ct)
-        S, _ = m._reflection(st, ct, gv, wo_r, False, m._section(cp, sp))
-        out = np.asarray(S[0], dtype=np.float64)
-        dr.eval()
-        return out
-
-    base = R(wi, wo)
+    """z -> -z maps the ellipse onto itself (phi_i -> -phi_i, phi -> -phi), and so does the half
+    turn about the axis (phi_i -> phi_i + pi): R (no lattice) is unchanged to float rounding.
+    Control: a quarter turn is not a symmetry of the ellipse."""
+    m = fl.models.get("huang2022", _fiber(0.55, mu_a=(0.0,)), max_order=1, n_min=4, n_max=4)
+    rng = np.random.default_rng(7)
+    ti, to, phi = rng.uniform(-1.3, 1.3, 3000), rng.uniform(-1.4, 1.4, 3000), rng.uniform(-math.pi, math.pi, 3000)
+    base = _r(m, ti, to, phi, 0.6)
     scale = base.max()
-    np.testing.assert_allclose(R(_mirror(wi), _mirror(wo)), base, rtol=1e-3, atol=1e-5 * scale)
-    np.testing.assert_allclose(R(_turn(wi, math.pi), _turn(wo, math.pi)), base, rtol=1e-3, atol=1e-5 * scale)
-    quarter = R(_turn(wi, math.pi / 2), _turn(wo, math.pi / 2))
-    assert np.abs(quarter - base).max() > 0.05 * scale
+    np.testing.assert_allclose(_r(m, ti, to, -phi, -0.6), base, rtol=1e-3, atol=1e-5 * scale)
+    np.testing.assert_allclose(_r(m, ti, to, phi, 0.6 + math.pi), base, rtol=1e-3, atol=1e-5 * scale)
+    assert np.abs(_r(m, ti, to, phi, 0.6 + math.pi / 2) - base).max() > 0.05 * scale
+
+
+@pytest.mark.parametrize("beta", [0.3, 0.04])
+def test_r_on_its_nodes_is_the_converged_integral_on_the_ellipse(beta):
+    """R's 24 nodes about the specular normal against the 8192-node midpoint rule over the visible
+    arc (``reflection_reference``, float64) on the ellipse: relative L1 < 5e-3, as on the circle."""
+    m = fl.models.get("huang2022", _fiber(0.6, beta=beta, mu_a=(0.0,)), max_order=1, n_min=4, n_max=4)
+    theta_i, phi_i = 0.5, 0.8
+    rng = np.random.default_rng(8)
+    to, phi = rng.uniform(-1.5, 1.5, 1500), rng.uniform(-math.pi, math.pi, 1500)
+    ref = m.reflection_reference(theta_i, np.array([np.sin(to), np.cos(to) * np.cos(phi), np.cos(to) * np.sin(phi)]),
+                                 nodes=8192, phi_i=phi_i)
+    got = _r(m, np.full(to.size, theta_i), to, phi, phi_i)
+    assert np.abs(got - ref).sum() < 5e-3 * np.abs(ref).sum(), np.abs(got - ref).sum() / np.abs(ref).sum()
+    # control: the reference at the circle's weights (no rho / W) is not the ellipse's R
+    circle = fl.models.get("huang2022", _fiber(1.0, beta=beta, mu_a=(0.0,)), max_order=1, n_min=4, n_max=4)
+    other = circle.reflection_reference(theta_i, np.array([np.sin(to), np.cos(to) * np.cos(phi),
+                                                           np.cos(to) * np.sin(phi)]), nodes=8192)
+    assert np.abs(got - other).sum() > 5e-2 * np.abs(ref).sum()
 
 
 def test_aspect_one_is_the_limit_of_the_ellipse():
