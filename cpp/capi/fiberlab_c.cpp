@@ -136,6 +136,20 @@ void message(char* err, int len, const char* what) {
     }
 }
 
+/// body()'s status, or the status of the exception it threw with its message copied into err: the
+/// entry points that report a message (no C++ exception crosses the ABI)
+template <typename Body> int reporting(char* err, int err_len, Body&& body) {
+    try {
+        return body();
+    } catch (const fiberlab::Error& e) {
+        message(err, err_len, e.what());
+        return FL_BAD_ARGUMENT;
+    } catch (const std::exception& e) {
+        message(err, err_len, e.what());
+        return FL_INTERNAL;
+    }
+}
+
 }  // namespace
 
 struct fl_model {
@@ -157,18 +171,12 @@ int fl_create(const char* model, double eta, double beta, double alpha, const do
               int single, fl_model** out, char* err, int err_len) {
     if (!out) return FL_BAD_ARGUMENT;
     *out = nullptr;
-    try {
+    return reporting(err, err_len, [&] {
         auto m = std::make_unique<fl_model>();
         m->impl = create(model, eta, beta, alpha, mu_a, options, single);
         *out = m.release();
-        return FL_OK;
-    } catch (const fiberlab::Error& e) {
-        message(err, err_len, e.what());
-        return FL_BAD_ARGUMENT;
-    } catch (const std::exception& e) {
-        message(err, err_len, e.what());
-        return FL_INTERNAL;
-    }
+        return int(FL_OK);
+    });
 }
 
 void fl_destroy(fl_model* m) { delete m; }
@@ -232,7 +240,7 @@ int fl_time(const fl_model* m, int what, long n, unsigned seed, double* seconds,
 int fl_time_build(const char* model, double eta, double beta, double alpha, const double* mu_a, const char* options,
                   int single, int repeats, double* seconds, char* err, int err_len) {
     if (!seconds || repeats < 1) return FL_BAD_ARGUMENT;
-    try {
+    return reporting(err, err_len, [&] {
         std::vector<double> t;
         for (int r = 0; r < repeats; ++r) {
             auto t0 = std::chrono::steady_clock::now();
@@ -241,14 +249,8 @@ int fl_time_build(const char* model, double eta, double beta, double alpha, cons
         }
         std::sort(t.begin(), t.end());
         *seconds = t[t.size() / 2];
-        return FL_OK;
-    } catch (const fiberlab::Error& e) {
-        message(err, err_len, e.what());
-        return FL_BAD_ARGUMENT;
-    } catch (const std::exception& e) {
-        message(err, err_len, e.what());
-        return FL_INTERNAL;
-    }
+        return int(FL_OK);
+    });
 }
 
 }  // extern "C"

@@ -487,14 +487,20 @@ template <typename Float = float> class ProductModel {
         return row[j] + f * (row[j + 1] - row[j]);
     }
 
-    /// P(p | h; q), linear in h (PdfTables.probabilities)
-    Float proxy(int q, int p, Float h) const {
+    /// the h-cell of P(p | h; q): its node j, the fraction f past it and the values a, b at its ends
+    void proxy_cell(int q, int p, Float h, int& j, Float& f, Float& a, Float& b) const {
         const int NH = ProxyLevels::Nodes;
-        int j;
-        Float f;
         AzimuthalTable::cell((clamp(h, Float(-1), Float(1)) + 1) * Float(0.5 * (NH - 1)), NH, j, f);
         const double* row = &proxy_[(size_t(q) * (P_ + 2) + p) * NH];
-        Float a = Float(row[j]), b = Float(row[j + 1]);
+        a = Float(row[j]);
+        b = Float(row[j + 1]);
+    }
+
+    /// P(p | h; q), linear in h (PdfTables.probabilities)
+    Float proxy(int q, int p, Float h) const {
+        int j;
+        Float f, a, b;
+        proxy_cell(q, p, h, j, f, a, b);
         return a + f * (b - a);
     }
 
@@ -502,10 +508,8 @@ template <typename Float = float> class ProductModel {
     Float node_uniform(Float h, int q, int p) const {
         const int NH = ProxyLevels::Nodes;
         int j;
-        Float f;
-        AzimuthalTable::cell((clamp(h, Float(-1), Float(1)) + 1) * Float(0.5 * (NH - 1)), NH, j, f);
-        const double* row = &proxy_[(size_t(q) * (P_ + 2) + p) * NH];
-        Float a = Float(row[j]), b = Float(row[j + 1]);
+        Float f, a, b;
+        proxy_cell(q, p, h, j, f, a, b);
         Float c0 = Float(offset_cdf_[(size_t(q) * P_ + p - 1) * NH + j]);
         Float inv = Float(1.0 / std::max(mass_[q * (P_ + 2) + p], 1e-300));
         Float part = Float(1.0 / (NH - 1)) * f * (a + Float(0.5) * f * (b - a));
